@@ -1,0 +1,214 @@
+"""The one parameter tree: every tunable number in Bike Lab, body and brain.
+
+Sections are defined next to the code they configure (sim/params.py for the body,
+control/params.py for the brain); this module only composes them and adds the rules that
+cross sections (the physics rate must be a whole multiple of the control rate).
+
+Everything that shows or takes a parameter is generated from this tree: the viser sliders,
+the API's validation and OpenAPI, the CLI's ``--set NAME=VALUE``, the firmware's limits
+header. ``flatten``/``fields`` give the dotted names they all use.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from typing import Any, get_args
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from control.params import ControllerParams, EstimatorParams, SafetyParams
+from sim.params import BikeParams, MotorParams, PhysicsParams, SensorParams, derived
+
+
+class LabParams(BaseModel):
+    """Every number that shapes one bike: its body, its brain and their timing."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    bike: BikeParams = Field(default_factory=BikeParams)
+    motor: MotorParams = Field(default_factory=MotorParams)
+    sensors: SensorParams = Field(default_factory=SensorParams)
+    physics: PhysicsParams = Field(default_factory=PhysicsParams)
+    estimator: EstimatorParams = Field(default_factory=EstimatorParams)
+    controller: ControllerParams = Field(default_factory=ControllerParams)
+    safety: SafetyParams = Field(default_factory=SafetyParams)
+
+    @model_validator(mode="after")
+    def _rates_are_whole_multiples(self) -> LabParams:
+        ratio = self.physics.rate_hz / self.controller.rate_hz
+        if abs(ratio - round(ratio)) > 1e-9:
+            raise ValueError(
+                f"physics.rate_hz ({self.physics.rate_hz}) must be a whole multiple of "
+                f"controller.rate_hz ({self.controller.rate_hz})"
+            )
+        if self.safety.rearm_deg >= self.safety.tilt_cutoff_deg:
+            raise ValueError("safety.rearm_deg must be below safety.tilt_cutoff_deg")
+        return self
+
+    @property
+    def steps_per_control(self) -> int:
+        """Physics steps per control period."""
+        return round(self.physics.rate_hz / self.controller.rate_hz)
+
+    def derived(self) -> dict[str, float]:
+        """Quantities computed from the current parameters (never stored)."""
+        return derived(self.bike, self.motor)
+
+
+@dataclass(frozen=True)
+class FieldInfo:
+    """One leaf of the tree, as the panel, the CLI and the firmware header see it."""
+
+    name: str  # dotted, e.g. "controller.kp_nm_rad"
+    kind: str  # "float", "int", "bool" or "choice"
+    default: Any
+    lo: float | None
+    hi: float | None
+    step: float | None
+    unit: str
+    description: str
+    choices: tuple[str, ...] = ()
+
+
+def _bounds(info) -> tuple[float | None, float | None]:
+    lo = hi = None
+    for m in info.metadata:
+        lo = getattr(m, "ge", lo) if getattr(m, "ge", None) is not None else lo
+        hi = getattr(m, "le", hi) if getattr(m, "le", None) is not None else hi
+    return lo, hi
+
+
+def fields(model: type[BaseModel] = LabParams, prefix: str = "") -> list[FieldInfo]:
+    """Every leaf field of the tree with its metadata, in declaration order."""
+    out: list[FieldInfo] = []
+    for name, info in model.model_fields.items():
+        dotted = f"{prefix}{name}"
+        ann = info.annotation
+        if isinstance(ann, type) and issubclass(ann, BaseModel):
+            out.extend(fields(ann, dotted + "."))
+            continue
+        extra = info.json_schema_extra if isinstance(info.json_schema_extra, dict) else {}
+        lo, hi = _bounds(info)
+        default = info.get_default(call_default_factory=True)
+        choices = tuple(get_args(ann))
+        if choices and all(isinstance(c, str) for c in choices):
+            kind = "choice"
+        elif ann is bool:
+            kind = "bool"
+        elif ann is int:
+            kind = "int"
+        else:
+            kind = "float"
+        out.append(FieldInfo(
+            dotted, kind, default, lo, hi, extra.get("step"), str(extra.get("unit", "")),
+            info.description or "", choices if kind == "choice" else (),
+        ))
+    return out
+
+
+def flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """{"a": {"b": 1}} -> {"a.b": 1}."""
+    flat: dict[str, Any] = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            flat.update(flatten(value, f"{prefix}{key}."))
+        else:
+            flat[f"{prefix}{key}"] = value
+    return flat
+
+
+def merge(base: dict[str, Any], patch: dict[str, Any]) -> dict[str, Any]:
+    """A deep copy of ``base`` with ``patch`` laid over it (nested dicts merged)."""
+    out = dict(base)
+    for key, value in patch.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def unflatten(flat: dict[str, Any]) -> dict[str, Any]:
+    """{"a.b": 1} -> {"a": {"b": 1}}."""
+    tree: dict[str, Any] = {}
+    for dotted, value in flat.items():
+        node = tree
+        *parents, leaf = dotted.split(".")
+        for p in parents:
+            node = node.setdefault(p, {})
+            if not isinstance(node, dict):
+                raise ValueError(f"{dotted}: {p} is not a section")
+        node[leaf] = value
+    return tree
+
+
+class ParamError(ValueError):
+    """A parameter update was refused; nothing was changed."""
+
+    def __init__(self, errors: list[dict[str, Any]]) -> None:
+        self.errors = errors
+        super().__init__("; ".join(e["msg"] for e in errors))
+
+
+def _error_list(exc: ValidationError) -> list[dict[str, Any]]:
+    index = {f.name: f for f in fields()}
+    out = []
+    for e in exc.errors():
+        loc = ".".join(str(p) for p in e["loc"])
+        info = index.get(loc)
+        bounds = {"min": info.lo, "max": info.hi, "unit": info.unit} if info else {}
+        msg = f"{loc}: {e['msg']}" if loc else e["msg"]
+        if info and info.lo is not None:
+            msg += f" (allowed {info.lo} to {info.hi} {info.unit})".rstrip()
+        out.append({"field": loc, "msg": msg, "type": e["type"], **bounds})
+    return out
+
+
+def apply_patch(current: LabParams, patch: dict[str, Any]) -> LabParams:
+    """The parameter set with ``patch`` (a nested partial dict) applied, or ParamError."""
+    if not isinstance(patch, dict):
+        raise ParamError([{"field": "", "msg": "a parameter update must be an object"}])
+    _refuse_non_finite(patch)
+    try:
+        return LabParams.model_validate(merge(current.model_dump(), patch))
+    except ValidationError as exc:
+        raise ParamError(_error_list(exc)) from None
+
+
+def _refuse_non_finite(tree: Any, path: str = "") -> None:
+    if isinstance(tree, dict):
+        for k, v in tree.items():
+            _refuse_non_finite(v, f"{path}.{k}" if path else str(k))
+    elif isinstance(tree, float) and not math.isfinite(tree):
+        raise ParamError([{"field": path, "msg": f"{path}: must be a finite number"}])
+
+
+def parse_assignment(text: str) -> tuple[str, Any]:
+    """'controller.kp_nm_rad=2.5' -> ('controller.kp_nm_rad', 2.5), checked against the tree."""
+    if "=" not in text:
+        raise ParamError([{"field": "", "msg": f"expected NAME=VALUE, got {text!r}"}])
+    name, raw = (s.strip() for s in text.split("=", 1))
+    index = {f.name: f for f in fields()}
+    info = index.get(name)
+    if info is None:
+        raise ParamError([{"field": name, "msg": f"unknown parameter {name!r} "
+                           "(see `bikelab params` for the names)"}])
+    if info.kind == "choice":
+        return name, raw
+    if info.kind == "bool":
+        return name, raw.lower() in ("1", "true", "yes", "on")
+    try:
+        value: Any = json.loads(raw)
+    except json.JSONDecodeError:
+        raise ParamError([{"field": name, "msg": f"{name}: {raw!r} is not a number"}]) from None
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ParamError([{"field": name, "msg": f"{name}: {raw!r} is not a number"}])
+    return name, value
+
+
+def with_assignments(base: LabParams, assignments: list[str]) -> LabParams:
+    """Apply ``NAME=VALUE`` strings in order, all or nothing."""
+    flat = dict(parse_assignment(a) for a in assignments)
+    return apply_patch(base, unflatten(flat))

@@ -1,0 +1,109 @@
+"""The brain's parameters: estimator, controller and safety sections.
+
+Same rules as the body's sections: unit, bounds, default, slider step and a learner's
+one-line description on every field; NaN and infinity refused; frozen.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+EstimatorKind = Literal["gravity", "gyro", "complementary", "dcm"]
+ControllerKind = Literal["off", "seed", "pid", "pid_wheel", "lqr"]
+
+
+def P(
+    default: float, lo: float, hi: float, step: float, unit: str, description: str
+) -> Any:
+    """A schema field: default, bounds, slider step, unit and a learner's one-liner."""
+    return Field(
+        default, ge=lo, le=hi, description=description,
+        json_schema_extra={"unit": unit, "step": step},
+    )
+
+
+class Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class EstimatorParams(Section):
+    """How the brain turns raw IMU counts into a lean angle."""
+
+    kind: EstimatorKind = Field(
+        "complementary",
+        description="gravity: accelerometer only; gyro: integrate the rate only (drifts); "
+        "complementary: the document's step 5; dcm: the document's Part 4.",
+    )
+    accel_lowpass_alpha: float = P(
+        0.5, 0.01, 1.0, 0.01, "",
+        "Low-pass on the accelerometer, y = α·x + (1−α)·y: 1 passes everything, small smooths.")
+    complementary_alpha: float = P(
+        0.98, 0.0, 0.9999, 0.001, "",
+        "Trust in the gyro each step; 1−α is the pull toward the gravity angle.")
+    dcm_accel_weight: float = P(
+        0.02, 0.0, 1.0, 0.005, "", "DCM weight s_a of the accelerometer's correction.")
+    dcm_gyro_weight: float = P(
+        1.0, 0.01, 10.0, 0.01, "", "DCM weight s_g of the gyro's rotation.")
+    dcm_mag_weight: float = P(
+        0.0, 0.0, 1.0, 0.005, "", "DCM weight s_m of the magnetometer (0 ignores it).")
+    accel_trust_window_g: float = P(
+        0.2, 0.0, 2.0, 0.05, "g",
+        "Ignore the accelerometer when its magnitude is further than this from 1 g.")
+    wheel_speed_alpha: float = P(
+        0.3, 0.01, 1.0, 0.01, "", "Low-pass on the wheel speed counted from the encoder.")
+    gyro_calibration_s: float = P(
+        2.0, 0.0, 10.0, 0.5, "s", "Time held still at boot to measure the gyro's bias.")
+
+
+class ControllerParams(Section):
+    """The balance law. Torques are the motor's torque on the wheel, positive with lean."""
+
+    kind: ControllerKind = Field(
+        "pid_wheel",
+        description="off: coast; seed: the document's steps 6–8; pid: on lean only; "
+        "pid_wheel: PID plus wheel-speed feedback; lqr: optimal gains from the model.",
+    )
+    rate_hz: int = Field(
+        200, ge=50, le=1000,
+        description="Control loop rate, like the Arduino's loop(); physics must be a multiple.",
+        json_schema_extra={"unit": "Hz", "step": 10},
+    )
+    kp_nm_rad: float = P(
+        1.6, 0.0, 10.0, 0.01, "N·m/rad",
+        "Torque per radian of lean. Below m·g·l nothing can balance.")
+    ki_nm_rad_s: float = P(
+        0.0, 0.0, 20.0, 0.01, "N·m/(rad·s)", "Torque per radian-second of accumulated lean.")
+    kd_nm_s_rad: float = P(
+        0.16, 0.0, 1.0, 0.001, "N·m·s/rad", "Torque per rad/s of lean rate: damps the swing.")
+    d_filter_hz: float = P(
+        40.0, 1.0, 500.0, 1.0, "Hz", "Cut-off of the low-pass on the derivative term.")
+    kw_nm_s_rad: float = P(
+        0.0016, -0.05, 0.05, 0.0001, "N·m·s/rad",
+        "Torque per rad/s of wheel speed. Positive: lean to let gravity slow the wheel.")
+    integral_limit_nm: float = P(
+        0.05, 0.0, 1.0, 0.005, "N·m", "Anti-windup: the most torque the integral may hold.")
+    output_limit_pct: float = P(
+        85.0, 10.0, 100.0, 1.0, "%", "Clamp on the PWM duty, as peers leave headroom.")
+    seed_gain_pwm_deg2: float = P(
+        2.0, 0.0, 50.0, 0.1, "PWM/deg²", "The document's step 8: PWM = constant·θ².")
+    lqr_max_lean_deg: float = P(
+        3.0, 0.1, 30.0, 0.1, "deg", "LQR (Bryson) weight: the lean you will tolerate.")
+    lqr_max_rate_rad_s: float = P(
+        0.5, 0.01, 20.0, 0.01, "rad/s", "LQR weight: the lean rate you will tolerate.")
+    lqr_max_wheel_speed_rad_s: float = P(
+        100.0, 1.0, 500.0, 1.0, "rad/s", "LQR weight: the wheel speed you will tolerate.")
+    lqr_max_torque_nm: float = P(
+        0.1, 0.001, 1.0, 0.001, "N·m", "LQR weight: the torque you are willing to spend.")
+
+
+class SafetyParams(Section):
+    """Cut the motor when the bike is past saving, and re-arm only near upright."""
+
+    tilt_cutoff_deg: float = P(
+        25.0, 1.0, 60.0, 0.5, "deg", "Motor off beyond this estimated lean.")
+    rearm_deg: float = P(
+        2.0, 0.1, 20.0, 0.1, "deg", "Re-arm only once the lean is back within this.")
+    rearm_hold_s: float = P(
+        0.5, 0.0, 5.0, 0.1, "s", "...and has stayed there this long.")

@@ -1,0 +1,204 @@
+"""The bike's body in the roll plane, simulated with pymunk.
+
+Model
+    Seen from behind, the robot is an inverted pendulum pivoting on the line through its
+    two tyre contacts. Two rigid bodies:
+
+    - the *frame* (chassis, motor, electronics, road wheels and ballast), pinned to the
+      ground at the contact point (0, 0);
+    - the *reaction wheel*, pinned to the frame at its axle height, free to spin.
+
+    The motor puts +τ on the wheel and −τ on the frame every step. Gravity does the rest.
+    Equations (REFERENCE.md §1): J_p·θ̈ = m·g·l·sin θ − τ, I_w·(θ̈ + φ̈) = τ.
+
+Coordinates and signs
+    x to the right, y up, seen from behind. Angles are counter-clockwise positive, so a
+    positive lean tips the top to the left (−x). Positive motor torque spins the wheel
+    counter-clockwise and pushes the frame clockwise, toward negative lean.
+
+State (observations)
+    | accessor               | meaning                                      | unit    |
+    |------------------------|----------------------------------------------|---------|
+    | lean_rad               | frame angle from vertical                    | rad     |
+    | lean_rate_rad_s        | θ̇                                            | rad/s   |
+    | wheel_speed_rad_s      | φ̇, wheel speed relative to the frame          | rad/s   |
+    | wheel_abs_speed_rad_s  | θ̇ + φ̇, wheel speed in the world               | rad/s   |
+    | wheel_angle_rad        | wheel angle relative to the frame            | rad     |
+    | fallen                 | the chassis plate has touched the ground     | bool    |
+
+Start and end
+    Reset to any lean at rest. The bike has fallen once the chassis's lower corner touches
+    the ground, at ``BikeParams.fall_lean_deg`` (33.7° by default); it then lies there.
+
+Pushes
+    A push is an impulse J (N·s) at height h, horizontal, positive to the left (+lean).
+    It is applied as a constant force J/(n·dt) over n steps, because an impulse applied
+    between steps loses about 4% to the joint's correction.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pymunk
+
+from sim.params import G_M_S2, BikeParams, PhysicsParams
+
+GROUND = 1
+CHASSIS = 2
+
+
+class BikeWorld:
+    """The pymunk space holding the frame and the reaction wheel."""
+
+    def __init__(self, bike: BikeParams, physics: PhysicsParams, lean_deg: float = 0.0) -> None:
+        self.bike = bike
+        self.dt = 1.0 / physics.rate_hz
+        self.push_spread_steps = physics.push_spread_steps
+        self._build()
+        self.reset(lean_deg)
+
+    def _build(self) -> None:
+        bike = self.bike
+        space = pymunk.Space()
+        space.gravity = (0.0, -G_M_S2)
+        space.iterations = 30
+
+        frame = pymunk.Body(bike.body_mass_kg, bike.body_inertia_com_kgm2)
+        wheel = pymunk.Body(bike.wheel_mass_kg, bike.wheel_spin_inertia_kgm2)
+        com = bike.body_com_height_m
+        # Anchors in each body's own coordinates (a body's origin is its centre of mass).
+        pivot = pymunk.PivotJoint(space.static_body, frame, (0.0, 0.0), (0.0, -com))
+        axle = pymunk.PivotJoint(frame, wheel, (0.0, bike.wheel_axle_height_m - com), (0.0, 0.0))
+        for joint in (pivot, axle):
+            joint.collide_bodies = False
+
+        half = 0.5 * bike.chassis_width_m
+        bottom = bike.road_wheel_radius_m
+        top = max(bike.wheel_axle_height_m + 0.02, bottom + 0.05)
+        chassis = pymunk.Poly(
+            frame, [(-half, bottom - com), (half, bottom - com), (half, top - com), (-half, top - com)]
+        )
+        chassis.collision_type = CHASSIS
+        chassis.friction = 1.0
+        chassis.elasticity = 0.0
+        # Its own static body: the pivot joint stops the frame colliding with static_body.
+        ground_body = pymunk.Body(body_type=pymunk.Body.STATIC)
+        ground = pymunk.Segment(ground_body, (-2.0, 0.0), (2.0, 0.0), 0.0)
+        ground.collision_type = GROUND
+        ground.friction = 1.0
+        ground.elasticity = 0.0
+        space.add(frame, wheel, pivot, axle, chassis, ground_body, ground)
+        space.on_collision(CHASSIS, GROUND, begin=self._on_ground)
+
+        self.space = space
+        self.frame = frame
+        self.wheel = wheel
+        self._com_height = com
+        self._axle_height = bike.wheel_axle_height_m
+
+    def _on_ground(self, arbiter: pymunk.Arbiter, space: pymunk.Space, data: object) -> None:
+        self.fallen = True
+
+    def reset(self, lean_deg: float = 0.0, lean_rate_rad_s: float = 0.0) -> None:
+        """Put the bike at rest at ``lean_deg`` (wheel still), clearing pushes and falls."""
+        if not math.isfinite(lean_deg) or abs(lean_deg) >= 90.0:
+            raise ValueError(f"lean_deg must be finite and within ±90°, got {lean_deg}")
+        theta = math.radians(lean_deg)
+        self.frame.angle = theta
+        self.frame.position = self._on_frame(self._com_height, theta)
+        self.frame.velocity = self._velocity_on_frame(self._com_height, theta, lean_rate_rad_s)
+        self.frame.angular_velocity = lean_rate_rad_s
+        self.wheel.angle = theta
+        self.wheel.position = self._on_frame(self._axle_height, theta)
+        self.wheel.velocity = self._velocity_on_frame(self._axle_height, theta, lean_rate_rad_s)
+        self.wheel.angular_velocity = lean_rate_rad_s
+        self.space.reindex_shapes_for_body(self.frame)
+        self.fallen = self.bike.fall_lean_deg <= abs(lean_deg)
+        self._push_force = 0.0
+        self._push_height = 0.0
+        self._push_steps_left = 0
+        self.steps = 0
+
+    @staticmethod
+    def _on_frame(height_m: float, theta: float) -> tuple[float, float]:
+        return (-height_m * math.sin(theta), height_m * math.cos(theta))
+
+    @staticmethod
+    def _velocity_on_frame(height_m: float, theta: float, rate: float) -> tuple[float, float]:
+        return (-height_m * math.cos(theta) * rate, -height_m * math.sin(theta) * rate)
+
+    def push(self, impulse_ns: float, height_m: float) -> None:
+        """Queue a horizontal impulse (N·s, positive to the left) at ``height_m`` on the frame."""
+        if not (math.isfinite(impulse_ns) and math.isfinite(height_m)):
+            raise ValueError("push impulse and height must be finite")
+        n = self.push_spread_steps
+        self._push_force = impulse_ns / (n * self.dt)
+        self._push_height = height_m
+        self._push_steps_left = n
+
+    def step(self, wheel_torque_nm: float) -> None:
+        """Advance one physics step with this internal torque between frame and wheel."""
+        self.wheel.torque += wheel_torque_nm
+        self.frame.torque -= wheel_torque_nm
+        if self._push_steps_left:
+            theta = self.frame.angle
+            point = self._on_frame(self._push_height, theta)
+            self.frame.apply_force_at_world_point((-self._push_force, 0.0), point)
+            self._push_steps_left -= 1
+        self.space.step(self.dt)
+        self.steps += 1
+
+    @property
+    def pushing(self) -> bool:
+        """True while a push is still being delivered."""
+        return self._push_steps_left > 0
+
+    @property
+    def push_force_n(self) -> float:
+        """Force of the push being delivered now (positive to the left), 0 when none."""
+        return self._push_force if self._push_steps_left else 0.0
+
+    @property
+    def lean_rad(self) -> float:
+        """θ, the frame's lean from vertical (positive tips the top to the left)."""
+        return self.frame.angle
+
+    @property
+    def lean_rate_rad_s(self) -> float:
+        """θ̇, the frame's roll rate."""
+        return self.frame.angular_velocity
+
+    @property
+    def wheel_speed_rad_s(self) -> float:
+        """φ̇, the reaction wheel's speed relative to the frame."""
+        return self.wheel.angular_velocity - self.frame.angular_velocity
+
+    @property
+    def wheel_abs_speed_rad_s(self) -> float:
+        """θ̇ + φ̇, the reaction wheel's speed in the world."""
+        return self.wheel.angular_velocity
+
+    @property
+    def wheel_angle_rad(self) -> float:
+        """φ, the wheel's angle relative to the frame."""
+        return self.wheel.angle - self.frame.angle
+
+    def angular_momentum_nms(self) -> float:
+        """Total angular momentum about the contact point (frame, wheel orbit and spin)."""
+        total = 0.0
+        for body in (self.frame, self.wheel):
+            x, y = body.position
+            vx, vy = body.velocity
+            total += body.moment * body.angular_velocity + body.mass * (x * vy - y * vx)
+        return total
+
+    def energy_j(self) -> float:
+        """Kinetic plus potential energy of both bodies."""
+        total = 0.0
+        for body in (self.frame, self.wheel):
+            vx, vy = body.velocity
+            total += 0.5 * body.mass * (vx * vx + vy * vy)
+            total += 0.5 * body.moment * body.angular_velocity**2
+            total += body.mass * G_M_S2 * body.position[1]
+        return total

@@ -1,0 +1,172 @@
+"""The reaction-wheel DC motor and its L298 H-bridge.
+
+Model
+    A brushed DC motor with its constants taken at the wheel (after the gearbox), and no
+    winding inductance (its electrical time constant is ~1 ms against a mechanical one of
+    ~160 ms):
+
+        i = (V − k_e·ω) / R,        τ = k_t·i,        friction = −b·ω
+
+    ω is the wheel's speed *relative to the frame*: back-EMF and friction see only that.
+
+Inputs (the L298's pins, as the Arduino drives them)
+    | in1 | in2 | pwm   | bridge state (document's S1–S4)   | motor voltage / torque        |
+    |-----|-----|-------|-----------------------------------|-------------------------------|
+    | 1   | 0   | 1–255 | S1+S4: forward                    | V = +d·(V_batt − V_drop)       |
+    | 0   | 1   | 1–255 | S2+S3: reverse                    | V = −d·(V_batt − V_drop)       |
+    | 0/1 | =in1| 1–255 | S2+S4 or S1+S3: brake (shorted)   | τ = −d·k_t·k_e·ω/R             |
+    | any | any | 0     | all open: free-run (coast)        | τ = 0                          |
+
+    d = pwm/255 is the duty cycle: PWM is modelled by its average voltage. The current is
+    clamped to ±current_limit_a (the L298's 2 A rating, enforced by the firmware).
+
+Sign
+    Positive torque acts on the wheel counter-clockwise seen from behind (the same sense
+    as positive lean); the frame receives the opposite torque.
+
+Step response (the document's "PWM–RPM relationship")
+    On a fixed frame, a voltage step V gives ω(t) = ω_f·(1 − e^(−t/τ_m)) with
+    ω_f = k_t·V/(k_t·k_e + b·R) and τ_m = I·R/(k_t·k_e + b·R). The document prints
+    ω_f = k_t·V/(k_e·R) and the exponent T_s·t/(J·ω_f) with T_s = k_t·V/R; its ω_f is not
+    a speed: (k_t/k_e)·(V/R) has the units of a current, and numerically it is close to the
+    stall current. With it the exponent is off too.
+    This simulation follows the consistent model; ``document_step_response`` shows the
+    printed formula beside it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim.params import MotorParams
+
+PWM_MAX = 255
+
+
+def bridge_mode(in1: int, in2: int, pwm: int) -> str:
+    """The L298's state for these pins: 'forward', 'reverse', 'brake' or 'coast'."""
+    if pwm <= 0:
+        return "coast"
+    if in1 == in2:
+        return "brake"
+    return "forward" if in1 else "reverse"
+
+
+def bridge_switches(in1: int, in2: int, pwm: int) -> tuple[int, int, int, int]:
+    """S1..S4 of the document's table (1 = closed) while EN is high."""
+    en = 1 if pwm > 0 else 0
+    return (in1 & en, (1 - in1) & en, in2 & en, (1 - in2) & en)
+
+
+@dataclass(slots=True)
+class MotorOutput:
+    """What the motor does this instant."""
+
+    torque_nm: float  # electromagnetic torque on the wheel (frame gets the opposite)
+    friction_nm: float  # drag on the wheel (frame gets the opposite)
+    current_a: float
+    voltage_v: float  # average voltage across the terminals
+    current_limited: bool
+
+
+def motor_torque(
+    in1: int, in2: int, pwm: int, rel_speed_rad_s: float, motor: MotorParams
+) -> MotorOutput:
+    """Torque, friction and current for these bridge pins at this relative wheel speed."""
+    model = MotorModel(motor)
+    model.set_pins(in1, in2, pwm)
+    net = model.net_torque(rel_speed_rad_s)
+    friction = -motor.viscous_friction_nm_s_rad * rel_speed_rad_s
+    return MotorOutput(net - friction, friction, model.current_a, model.voltage_v, model.limited)
+
+
+class MotorModel:
+    """Fast per-step evaluation of ``motor_torque`` with the constants unpacked.
+
+    The physics loop calls this 1000 times a simulated second, so it avoids attribute
+    look-ups on the pydantic model and object creation.
+    """
+
+    __slots__ = ("_b", "_duty", "_in1", "_in2", "_ke", "_kt", "_limit", "_r", "_supply",
+                 "current_a", "limited")
+
+    def __init__(self, motor: MotorParams) -> None:
+        self._kt = motor.k_t_nm_a
+        self._ke = motor.k_e_v_s_rad
+        self._r = motor.resistance_ohm
+        self._b = motor.viscous_friction_nm_s_rad
+        self._supply = motor.supply_v
+        self._limit = motor.current_limit_a
+        self._in1 = 0
+        self._in2 = 0
+        self._duty = 0.0
+        self.current_a = 0.0
+        self.limited = False
+
+    def set_pins(self, in1: int, in2: int, pwm: int) -> None:
+        self._in1 = in1
+        self._in2 = in2
+        self._duty = min(max(pwm, 0), PWM_MAX) / PWM_MAX
+
+    @property
+    def voltage_v(self) -> float:
+        """Average voltage the bridge puts across the terminals (0 when braking or coasting)."""
+        if self._duty == 0.0 or self._in1 == self._in2:
+            return 0.0
+        return self._duty * self._supply if self._in1 else -self._duty * self._supply
+
+    def net_torque(self, rel_speed_rad_s: float) -> float:
+        """Motor torque plus friction on the wheel; updates ``current_a``."""
+        duty = self._duty
+        if duty == 0.0:
+            self.current_a = 0.0
+            self.limited = False
+            return -self._b * rel_speed_rad_s
+        if self._in1 == self._in2:
+            current = -duty * self._ke * rel_speed_rad_s / self._r
+        else:
+            volts = duty * self._supply if self._in1 else -duty * self._supply
+            current = (volts - self._ke * rel_speed_rad_s) / self._r
+        lim = self._limit
+        if current > lim:
+            current = lim
+            self.limited = True
+        elif current < -lim:
+            current = -lim
+            self.limited = True
+        else:
+            self.limited = False
+        self.current_a = current
+        return self._kt * current - self._b * rel_speed_rad_s
+
+
+def step_response(
+    t_s: np.ndarray, volts: float, motor: MotorParams, inertia_kgm2: float
+) -> np.ndarray:
+    """ω(t) of the wheel on a fixed frame after a voltage step (the consistent model).
+
+    Ignores the current limit, as the document's formula does.
+    """
+    denom = motor.k_t_nm_a * motor.k_e_v_s_rad + motor.viscous_friction_nm_s_rad * motor.resistance_ohm
+    omega_f = motor.k_t_nm_a * volts / denom
+    tau_m = inertia_kgm2 * motor.resistance_ohm / denom
+    return omega_f * (1.0 - np.exp(-t_s / tau_m))
+
+
+def document_step_response(
+    t_s: np.ndarray, volts: float, motor: MotorParams, inertia_kgm2: float
+) -> np.ndarray:
+    """The design document's printed formula, ω = ω_f·(1 − e^(−T_s·t/(J·ω_f))),
+    with ω_f = k_t·V/(k_e·R) and T_s = k_t·V/R, exactly as printed."""
+    omega_f = motor.k_t_nm_a * volts / (motor.k_e_v_s_rad * motor.resistance_ohm)
+    stall = motor.k_t_nm_a * volts / motor.resistance_ohm
+    return omega_f * (1.0 - np.exp(-stall * t_s / (inertia_kgm2 * omega_f)))
+
+
+def time_constant_s(motor: MotorParams, inertia_kgm2: float) -> float:
+    """τ_m = I·R/(k_t·k_e + b·R): time to reach 63% of the final speed."""
+    denom = motor.k_t_nm_a * motor.k_e_v_s_rad + motor.viscous_friction_nm_s_rad * motor.resistance_ohm
+    return inertia_kgm2 * motor.resistance_ohm / denom

@@ -1,0 +1,164 @@
+"""SimPlant: the simulated robot behind the hardware interface.
+
+It takes the L298's pins (IN1, IN2, PWM duty), runs the physics, motor and sensors for a
+number of physics steps, and returns the sensors' registers as raw counts. It also gives
+the true state for display and for tests; the brain never sees that.
+
+The same interface is implemented by the real robot on a serial port, so the wiring that
+steps a plant does not care which it has.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim.bike import BikeWorld
+from sim.imu import Gy80, ImuSample, encoder_count
+from sim.motor import MotorModel, bridge_mode
+from sim.params import BikeParams, MotorParams, PhysicsParams, SensorParams
+
+
+@dataclass(frozen=True, slots=True)
+class PlantState:
+    """The body's true state, for display and tests (never for the brain)."""
+
+    t_s: float
+    lean_rad: float
+    lean_rate_rad_s: float
+    wheel_speed_rad_s: float
+    wheel_angle_rad: float
+    motor_current_a: float
+    motor_torque_nm: float
+    current_limited: bool
+    in1: int
+    in2: int
+    pwm: int
+    bridge: str
+    push_force_n: float
+    fallen: bool
+
+
+class SimPlant:
+    """The simulated robot: pymunk body, DC motor through the L298, GY-80 and encoder."""
+
+    def __init__(
+        self,
+        bike: BikeParams,
+        motor: MotorParams,
+        sensors: SensorParams,
+        physics: PhysicsParams,
+        rng: np.random.Generator,
+        lean_deg: float = 0.0,
+    ) -> None:
+        self.bike = bike
+        self.motor_params = motor
+        self.sensors = sensors
+        self.physics = physics
+        self.rng = rng
+        self.world = BikeWorld(bike, physics, lean_deg)
+        self.imu = Gy80(bike, sensors, rng)
+        self.motor = MotorModel(motor)
+        self.dt = self.world.dt
+        self._cpr = sensors.encoder.counts_per_rev
+        self._pins = (0, 0, 0)
+        self._restart()
+
+    def _restart(self) -> None:
+        self.t_s = 0.0
+        self._steps = 0
+        self._torque = 0.0
+        self._prev_rate = self.world.lean_rate_rad_s
+        self._accel_rad_s2 = 0.0
+        self._next_accel = 0.0
+        self._next_gyro = 0.0
+        self._next_mag = 0.0
+        self._latch_due_sensors()
+
+    def reset(self, lean_deg: float = 0.0) -> None:
+        """Stand the bike at ``lean_deg``, at rest, wheel stopped; time restarts at 0."""
+        self.world.reset(lean_deg)
+        self.motor.set_pins(0, 0, 0)
+        self._pins = (0, 0, 0)
+        self._restart()
+
+    def push(self, impulse_ns: float, height_m: float | None = None) -> None:
+        """A shove of ``impulse_ns`` N·s, positive to the left, at ``height_m`` (default: top)."""
+        h = self.bike.wheel_axle_height_m if height_m is None else height_m
+        self.world.push(impulse_ns, h)
+
+    def command(self, in1: int, in2: int, pwm: int) -> None:
+        """Set the L298's pins, held until the next command (like the Arduino's outputs)."""
+        self._pins = (in1, in2, pwm)
+        self.motor.set_pins(in1, in2, pwm)
+
+    def apply(self, command) -> None:
+        """Set the pins from any object with ``in1``, ``in2`` and ``pwm``."""
+        self.command(command.in1, command.in2, command.pwm)
+
+    def _latch_due_sensors(self) -> None:
+        t = self.t_s + 1e-12
+        world = self.world
+        if t >= self._next_accel:
+            self.imu.sample_accel(world.lean_rad, world.lean_rate_rad_s, self._accel_rad_s2)
+            self._next_accel += self.imu.accel_period_s
+        if t >= self._next_gyro:
+            self.imu.sample_gyro(world.lean_rate_rad_s)
+            self._next_gyro += self.imu.gyro_period_s
+        if t >= self._next_mag:
+            self.imu.sample_mag(world.lean_rad, self.motor.current_a)
+            self._next_mag += self.imu.mag_period_s
+
+    def advance(self, steps: int) -> None:
+        """Run ``steps`` physics steps with the pins held."""
+        world = self.world
+        motor = self.motor
+        frame = world.frame
+        wheel = world.wheel
+        dt = self.dt
+        for _ in range(steps):
+            rate = frame.angular_velocity
+            torque = motor.net_torque(wheel.angular_velocity - rate)
+            world.step(torque)
+            new_rate = frame.angular_velocity
+            self._accel_rad_s2 = (new_rate - rate) / dt
+            self._steps += 1
+            self.t_s = self._steps * dt
+            self._torque = torque
+            t = self.t_s + 1e-12
+            if t >= self._next_accel or t >= self._next_gyro or t >= self._next_mag:
+                self._latch_due_sensors()
+
+    def read(self) -> ImuSample:
+        """The registers as the Arduino would read them now."""
+        imu = self.imu
+        return ImuSample(
+            imu.accel, imu.gyro, imu.mag, encoder_count(self.world.wheel_angle_rad, self._cpr)
+        )
+
+    def state(self) -> PlantState:
+        """The true state, for display."""
+        w = self.world
+        in1, in2, pwm = self._pins
+        return PlantState(
+            t_s=self.t_s,
+            lean_rad=w.lean_rad,
+            lean_rate_rad_s=w.lean_rate_rad_s,
+            wheel_speed_rad_s=w.wheel_speed_rad_s,
+            wheel_angle_rad=w.wheel_angle_rad,
+            motor_current_a=self.motor.current_a,
+            motor_torque_nm=self._torque,
+            current_limited=self.motor.limited,
+            in1=in1,
+            in2=in2,
+            pwm=pwm,
+            bridge=bridge_mode(in1, in2, pwm),
+            push_force_n=w.push_force_n,
+            fallen=w.fallen,
+        )
+
+    @property
+    def lean_deg(self) -> float:
+        return math.degrees(self.world.lean_rad)
