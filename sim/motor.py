@@ -36,7 +36,6 @@ Step response (the document's "PWM–RPM relationship")
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np

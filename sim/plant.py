@@ -131,6 +131,18 @@ class SimPlant:
             if t >= self._next_accel or t >= self._next_gyro or t >= self._next_mag:
                 self._latch_due_sensors()
 
+    def still_gyro_samples(self, count: int) -> list[tuple[int, int, int]]:
+        """Gyro readings with the bike held still by hand (the boot calibration's input).
+
+        Time does not advance: the bike is held, not simulated. The gyro's register is
+        left holding the last of these readings, as the real chip's would be.
+        """
+        out = []
+        for _ in range(count):
+            self.imu.sample_gyro(0.0)
+            out.append(self.imu.gyro)
+        return out
+
     def read(self) -> ImuSample:
         """The registers as the Arduino would read them now."""
         imu = self.imu

@@ -1,0 +1,186 @@
+"""Build a simulated bike and its brain from one parameter set, and step them together.
+
+This is wiring only: the body is sim/, the brain is control/, and they meet at the
+hardware interface (raw counts in, IN1/IN2/PWM out). Nothing here knows physics or a
+control law.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from app.params import LabParams
+from control.brain import Brain, BrainConfig
+from control.calibration import Calibration, gyro_still
+from control.driver import MotorConstants
+from control.lqr import bryson, lqr
+from sim.plant import SimPlant
+from sim.reference import linear_model
+
+
+def motor_constants(p: LabParams) -> MotorConstants:
+    """The motor as the firmware is told it (here: the simulated motor's true constants)."""
+    m = p.motor
+    return MotorConstants(m.k_t_nm_a, m.k_e_v_s_rad, m.resistance_ohm, m.supply_v,
+                          m.current_limit_a)
+
+
+def lqr_gains(p: LabParams) -> tuple[float, float, float]:
+    """τ = k·[θ, θ̇, φ̇] from LQR on the reference model, with Bryson weights from the schema."""
+    c = p.controller
+    a, b = linear_model(p.bike)
+    q, r = bryson([math.radians(c.lqr_max_lean_deg), c.lqr_max_rate_rad_s,
+                   c.lqr_max_wheel_speed_rad_s], c.lqr_max_torque_nm)
+    k = -lqr(a, b, q, r)[0]
+    return (float(k[0]), float(k[1]), float(k[2]))
+
+
+def brain_config(p: LabParams, calibration: Calibration) -> BrainConfig:
+    return BrainConfig(
+        estimator=p.estimator,
+        controller=p.controller,
+        safety=p.safety,
+        motor=motor_constants(p),
+        counts_per_rev=p.sensors.encoder.counts_per_rev,
+        calibration=calibration,
+        lqr_gains=lqr_gains(p) if p.controller.kind == "lqr" else None,
+    )
+
+
+def boot_calibration(plant: SimPlant, p: LabParams) -> Calibration:
+    """What the firmware does at boot: measure the gyro's bias while the bike is held still.
+
+    The accelerometer keeps its nominal 256 LSB/g (the six-position procedure is a
+    separate, learner-run experiment whose result can be applied).
+    """
+    n = max(1, round(p.estimator.gyro_calibration_s * p.controller.rate_hz))
+    if p.estimator.gyro_calibration_s == 0.0:
+        return Calibration(source="none")
+    return Calibration(gyro_bias=gyro_still(plant.still_gyro_samples(n)), source="boot")
+
+
+@dataclass(slots=True)
+class Record:
+    """One control period, as the CSV and the plots see it."""
+
+    t_s: float
+    lean_deg: float
+    lean_est_deg: float
+    lean_rate_deg_s: float
+    wheel_speed_rad_s: float
+    wheel_speed_est_rad_s: float
+    pwm_duty: int
+    in1: int
+    in2: int
+    motor_current_a: float
+    motor_torque_nm: float
+    torque_demand_nm: float
+    armed: bool
+    fallen: bool
+
+    CSV_COLUMNS = ("t_s", "lean_deg", "lean_est_deg", "lean_rate_deg_s", "wheel_speed_rad_s",
+                   "wheel_speed_est_rad_s", "pwm_duty", "in1", "in2", "motor_current_a",
+                   "motor_torque_nm", "torque_demand_nm", "armed", "fallen")
+
+
+class SimBike:
+    """A simulated plant and its brain, stepped one control period at a time."""
+
+    def __init__(self, params: LabParams, seed: int = 0, lean_deg: float = 0.0) -> None:
+        self.params = params
+        self.seed = seed
+        self.rng = np.random.default_rng(seed)
+        p = params
+        self.plant = SimPlant(p.bike, p.motor, p.sensors, p.physics, self.rng, lean_deg)
+        self.calibration = boot_calibration(self.plant, p)
+        self.brain = Brain(brain_config(p, self.calibration))
+        self.dt_control = 1.0 / p.controller.rate_hz
+        self.steps_per_control = p.steps_per_control
+
+    def step(self) -> None:
+        """Read sensors, run the brain, write the pins, run physics for one period."""
+        command = self.brain.update(self.plant.read(), self.dt_control)
+        self.plant.command(command.in1, command.in2, command.pwm)
+        self.plant.advance(self.steps_per_control)
+
+    def record(self) -> Record:
+        s = self.plant.state()
+        b = self.brain
+        return Record(
+            s.t_s, math.degrees(s.lean_rad), math.degrees(b.lean_rad),
+            math.degrees(s.lean_rate_rad_s), s.wheel_speed_rad_s, b.wheel_speed_rad_s,
+            s.pwm, s.in1, s.in2, s.motor_current_a, s.motor_torque_nm, b.torque_demand_nm,
+            b.armed, s.fallen,
+        )
+
+
+@dataclass
+class Summary:
+    """What a headless run reports."""
+
+    fell: bool = False
+    fall_time_s: float | None = None
+    max_abs_lean_deg: float = 0.0
+    rms_lean_deg: float = 0.0
+    peak_abs_wheel_speed_rad_s: float = 0.0
+    settle_time_s: float | None = None
+    final_lean_deg: float = 0.0
+    _sum_sq: float = field(default=0.0, repr=False)
+    _n: int = field(default=0, repr=False)
+
+    def as_dict(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if not k.startswith("_")}
+
+
+SETTLE_BAND_DEG = 1.0
+
+
+def run(
+    bike: SimBike,
+    duration_s: float,
+    pushes: Iterable[tuple[float, float]] = (),
+    on_record=None,
+) -> Summary:
+    """Run headless as fast as possible; pushes are (time_s, impulse_ns)."""
+    pending = sorted(pushes)
+    summary = Summary()
+    n_steps = round(duration_s / bike.dt_control)
+    last_disturbance = 0.0
+    outside_since: float | None = 0.0
+    settled_at: float | None = None
+    plant = bike.plant
+    for _ in range(n_steps):
+        while pending and pending[0][0] <= plant.t_s + 1e-9:
+            t_push, impulse = pending.pop(0)
+            plant.push(impulse)
+            last_disturbance = t_push
+            settled_at = None
+            outside_since = t_push
+        bike.step()
+        rec = bike.record() if on_record else None
+        if on_record:
+            on_record(rec)
+        state_lean = math.degrees(plant.world.lean_rad)
+        a = abs(state_lean)
+        summary.max_abs_lean_deg = max(summary.max_abs_lean_deg, a)
+        summary._sum_sq += state_lean * state_lean
+        summary._n += 1
+        w = abs(plant.world.wheel_speed_rad_s)
+        summary.peak_abs_wheel_speed_rad_s = max(summary.peak_abs_wheel_speed_rad_s, w)
+        if plant.world.fallen and not summary.fell:
+            summary.fell = True
+            summary.fall_time_s = plant.t_s
+        if a > SETTLE_BAND_DEG or plant.world.pushing:
+            outside_since = plant.t_s
+            settled_at = None
+        elif settled_at is None and outside_since is not None:
+            settled_at = outside_since
+    summary.final_lean_deg = math.degrees(plant.world.lean_rad)
+    summary.rms_lean_deg = math.sqrt(summary._sum_sq / max(summary._n, 1))
+    if not summary.fell and settled_at is not None:
+        summary.settle_time_s = max(settled_at - last_disturbance, 0.0)
+    return summary

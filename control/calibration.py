@@ -1,0 +1,87 @@
+"""The design document's IMU calibration, and its application to raw counts.
+
+Accelerometer (six positions)
+    Hold each axis straight up, then straight down, and average the reading along that
+    axis. Then, per axis:
+
+        Sensitivity = (max − min) / 2        Bias = (max + min) / 2
+        Acceleration = (Sensor − Bias) / Sensitivity        (in g)
+
+Gyroscope (held still)
+    Average each axis while the board is still: that is the bias. ω = Sensor − Bias, then
+    times 8.75 mdps per digit.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+
+from control.hw import ACCEL_LSB_PER_G, GYRO_DPS_PER_DIGIT
+
+AXES = ("x", "y", "z")
+POSITIONS = ("x_up", "x_down", "y_up", "y_down", "z_up", "z_down")
+_GYRO_RAD_PER_DIGIT = math.radians(GYRO_DPS_PER_DIGIT)
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Per-axis accelerometer sensitivity (counts/g) and bias (counts), gyro bias (counts)."""
+
+    accel_sensitivity: tuple[float, float, float] = (ACCEL_LSB_PER_G,) * 3
+    accel_bias: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gyro_bias: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    source: str = field(default="nominal", compare=False)
+
+    def accel_g(self, raw: Sequence[int]) -> tuple[float, float, float]:
+        """Acceleration in g from raw counts: (Sensor − Bias)/Sensitivity per axis."""
+        s, b = self.accel_sensitivity, self.accel_bias
+        return ((raw[0] - b[0]) / s[0], (raw[1] - b[1]) / s[1], (raw[2] - b[2]) / s[2])
+
+    def gyro_rad_s(self, raw: Sequence[int]) -> tuple[float, float, float]:
+        """Angular rate in rad/s from raw counts: (Sensor − Bias) × 8.75 mdps."""
+        b = self.gyro_bias
+        k = _GYRO_RAD_PER_DIGIT
+        return ((raw[0] - b[0]) * k, (raw[1] - b[1]) * k, (raw[2] - b[2]) * k)
+
+
+def mean3(samples: Iterable[Sequence[float]]) -> tuple[float, float, float]:
+    """Per-axis average of a run of three-axis readings."""
+    sx = sy = sz = 0.0
+    n = 0
+    for s in samples:
+        sx += s[0]
+        sy += s[1]
+        sz += s[2]
+        n += 1
+    if n == 0:
+        raise ValueError("no samples to average")
+    return (sx / n, sy / n, sz / n)
+
+
+def accel_six_position(
+    readings: Mapping[str, Sequence[float]],
+) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """Sensitivity and bias per axis from the six held positions.
+
+    ``readings[pos]`` is the averaged (x, y, z) raw reading with the board held in ``pos``
+    (``"z_up"`` means the z axis points at the sky, so it reads +1 g).
+    """
+    missing = [p for p in POSITIONS if p not in readings]
+    if missing:
+        raise ValueError(f"missing positions: {', '.join(missing)}")
+    sens, bias = [], []
+    for k, axis in enumerate(AXES):
+        hi = readings[f"{axis}_up"][k]
+        lo = readings[f"{axis}_down"][k]
+        if hi <= lo:
+            raise ValueError(f"{axis} axis: 'up' reading {hi} is not above 'down' {lo}")
+        sens.append((hi - lo) / 2.0)
+        bias.append((hi + lo) / 2.0)
+    return (sens[0], sens[1], sens[2]), (bias[0], bias[1], bias[2])
+
+
+def gyro_still(samples: Iterable[Sequence[int]]) -> tuple[float, float, float]:
+    """Gyro bias: the average reading while held still."""
+    return mean3(samples)
