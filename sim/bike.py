@@ -41,6 +41,7 @@ from __future__ import annotations
 import math
 
 import pymunk
+from pymunk._chipmunk import lib as _cp
 
 from sim.params import G_M_S2, BikeParams, PhysicsParams
 
@@ -94,6 +95,10 @@ class BikeWorld:
         self.space = space
         self.frame = frame
         self.wheel = wheel
+        # Raw chipmunk handles for the hot loop (see ``step_torque``).
+        self._space_ptr = space._space
+        self._frame_ptr = frame._body
+        self._wheel_ptr = wheel._body
         self._com_height = com
         self._axle_height = bike.wheel_axle_height_m
 
@@ -119,6 +124,13 @@ class BikeWorld:
         self._push_height = 0.0
         self._push_steps_left = 0
         self.steps = 0
+
+    def set_motion(self, lean_rad: float, lean_rate_rad_s: float, wheel_speed_rad_s: float,
+                   wheel_angle_rad: float) -> None:
+        """Place the bike in a given state (used to carry a state over a rebuild)."""
+        self.reset(math.degrees(lean_rad), lean_rate_rad_s)
+        self.wheel.angle = lean_rad + wheel_angle_rad
+        self.wheel.angular_velocity = lean_rate_rad_s + wheel_speed_rad_s
 
     @staticmethod
     def _on_frame(height_m: float, theta: float) -> tuple[float, float]:
@@ -147,7 +159,41 @@ class BikeWorld:
             self.frame.apply_force_at_world_point((-self._push_force, 0.0), point)
             self._push_steps_left -= 1
         self.space.step(self.dt)
-        self.steps += 1
+
+    def run_steps(self, torque_fn, steps: int, on_due, due_s: float, t0_s: float) -> float:
+        """The hot loop: ``steps`` physics steps with torque ``torque_fn(rel_speed)``.
+
+        It calls chipmunk directly: the same calls pymunk's ``Body.torque`` setter and
+        ``Space.step`` make, without their Python bookkeeping, which this space never needs
+        (nothing is added or removed during a step). A push takes the ordinary path.
+        Whenever simulated time reaches ``due_s``, ``on_due(t_s, accel_rad_s2)`` runs and
+        returns the next due time. Returns the last step's torque.
+        """
+        get_w = _cp.cpBodyGetAngularVelocity
+        set_t = _cp.cpBodySetTorque
+        space_step = _cp.cpSpaceStep
+        sp, fb, wb, dt = self._space_ptr, self._frame_ptr, self._wheel_ptr, self.dt
+        n0 = self.steps
+        torque = 0.0
+        for k in range(1, steps + 1):
+            rate = get_w(fb)
+            torque = torque_fn(get_w(wb) - rate)
+            if self._push_steps_left:
+                self.step(torque)
+            else:
+                set_t(wb, torque)
+                set_t(fb, -torque)
+                space_step(sp, dt)
+            t = t0_s + k * dt
+            if t + 1e-12 >= due_s:
+                due_s = on_due(t, (get_w(fb) - rate) / dt)
+        self.steps = n0 + steps
+        return torque
+
+    def angle_and_rate(self) -> tuple[float, float]:
+        """(θ, θ̇) read straight from chipmunk (the sensors' hot path)."""
+        fb = self._frame_ptr
+        return _cp.cpBodyGetAngle(fb), _cp.cpBodyGetAngularVelocity(fb)
 
     @property
     def pushing(self) -> bool:

@@ -121,23 +121,29 @@ class Gy80:
 
     def sample_accel(self, lean_rad: float, rate_rad_s: float, accel_rad_s2: float) -> None:
         """The ADXL345 latches a new reading (call at its output data rate)."""
-        f = self.specific_force_m_s2(lean_rad, rate_rad_s, accel_rad_s2)
-        n = self._noise.next3()
+        _, fy, fz = self.specific_force_m_s2(lean_rad, rate_rad_s, accel_rad_s2)
+        n0, n1, n2 = self._noise.next3()
         sc, bi, sd = self._a_scale, self._a_bias, self._a_noise
+        x = round(bi[0] + sd * n0)
+        y = round(fy * sc[1] + bi[1] + sd * n1)
+        z = round(fz * sc[2] + bi[2] + sd * n2)
         self.accel = (
-            _clip(f[0] * sc[0] + bi[0] + sd * n[0], ACCEL_MIN, ACCEL_MAX),
-            _clip(f[1] * sc[1] + bi[1] + sd * n[1], ACCEL_MIN, ACCEL_MAX),
-            _clip(f[2] * sc[2] + bi[2] + sd * n[2], ACCEL_MIN, ACCEL_MAX),
+            ACCEL_MIN if x < ACCEL_MIN else ACCEL_MAX if x > ACCEL_MAX else x,
+            ACCEL_MIN if y < ACCEL_MIN else ACCEL_MAX if y > ACCEL_MAX else y,
+            ACCEL_MIN if z < ACCEL_MIN else ACCEL_MAX if z > ACCEL_MAX else z,
         )
 
     def sample_gyro(self, rate_rad_s: float) -> None:
         """The L3G4200D latches a new reading (call at its output data rate)."""
-        n = self._noise.next3()
+        n0, n1, n2 = self._noise.next3()
         sc, bi, sd = self._g_scale, self._g_bias, self._g_noise
+        x = round(rate_rad_s * sc[0] + bi[0] + sd * n0)
+        y = round(bi[1] + sd * n1)
+        z = round(bi[2] + sd * n2)
         self.gyro = (
-            _clip(rate_rad_s * sc[0] + bi[0] + sd * n[0], GYRO_MIN, GYRO_MAX),
-            _clip(bi[1] + sd * n[1], GYRO_MIN, GYRO_MAX),
-            _clip(bi[2] + sd * n[2], GYRO_MIN, GYRO_MAX),
+            GYRO_MIN if x < GYRO_MIN else GYRO_MAX if x > GYRO_MAX else x,
+            GYRO_MIN if y < GYRO_MIN else GYRO_MAX if y > GYRO_MAX else y,
+            GYRO_MIN if z < GYRO_MIN else GYRO_MAX if z > GYRO_MAX else z,
         )
 
     def sample_mag(self, lean_rad: float, motor_current_a: float) -> None:

@@ -62,6 +62,7 @@ class SimPlant:
         self.imu = Gy80(bike, sensors, rng)
         self.motor = MotorModel(motor)
         self.dt = self.world.dt
+        self._rate_hz = physics.rate_hz
         self._cpr = sensors.encoder.counts_per_rev
         self._pins = (0, 0, 0)
         self._restart()
@@ -84,6 +85,17 @@ class SimPlant:
         self._pins = (0, 0, 0)
         self._restart()
 
+    def carry_over(self, old: SimPlant) -> None:
+        """Continue from another plant's motion and clock (after a parameter change)."""
+        w = old.world
+        self.world.set_motion(w.lean_rad, w.lean_rate_rad_s, w.wheel_speed_rad_s, w.wheel_angle_rad)
+        self.world.fallen = w.fallen
+        self.command(*old._pins)
+        self._steps = round(old.t_s / self.dt)
+        self.t_s = self._steps * self.dt
+        self._next_accel = self._next_gyro = self._next_mag = self.t_s
+        self._latch_due_sensors()
+
     def push(self, impulse_ns: float, height_m: float | None = None) -> None:
         """A shove of ``impulse_ns`` N·s, positive to the left, at ``height_m`` (default: top)."""
         h = self.bike.wheel_axle_height_m if height_m is None else height_m
@@ -100,36 +112,33 @@ class SimPlant:
 
     def _latch_due_sensors(self) -> None:
         t = self.t_s + 1e-12
-        world = self.world
+        imu = self.imu
+        lean, rate = self.world.angle_and_rate()
         if t >= self._next_accel:
-            self.imu.sample_accel(world.lean_rad, world.lean_rate_rad_s, self._accel_rad_s2)
-            self._next_accel += self.imu.accel_period_s
+            imu.sample_accel(lean, rate, self._accel_rad_s2)
+            self._next_accel += imu.accel_period_s
         if t >= self._next_gyro:
-            self.imu.sample_gyro(world.lean_rate_rad_s)
-            self._next_gyro += self.imu.gyro_period_s
+            imu.sample_gyro(rate)
+            self._next_gyro += imu.gyro_period_s
         if t >= self._next_mag:
-            self.imu.sample_mag(world.lean_rad, self.motor.current_a)
-            self._next_mag += self.imu.mag_period_s
+            imu.sample_mag(lean, self.motor.current_a)
+            self._next_mag += imu.mag_period_s
+        self._next_due = min(self._next_accel, self._next_gyro, self._next_mag)
 
     def advance(self, steps: int) -> None:
         """Run ``steps`` physics steps with the pins held."""
-        world = self.world
-        motor = self.motor
-        frame = world.frame
-        wheel = world.wheel
-        dt = self.dt
-        for _ in range(steps):
-            rate = frame.angular_velocity
-            torque = motor.net_torque(wheel.angular_velocity - rate)
-            world.step(torque)
-            new_rate = frame.angular_velocity
-            self._accel_rad_s2 = (new_rate - rate) / dt
-            self._steps += 1
-            self.t_s = self._steps * dt
-            self._torque = torque
-            t = self.t_s + 1e-12
-            if t >= self._next_accel or t >= self._next_gyro or t >= self._next_mag:
-                self._latch_due_sensors()
+        t0 = self._steps * self.dt
+        self._torque = self.world.run_steps(
+            self.motor.net_torque, steps, self._on_sensor_due, self._next_due, t0
+        )
+        self._steps += steps
+        self.t_s = self._steps * self.dt
+
+    def _on_sensor_due(self, t_s: float, accel_rad_s2: float) -> float:
+        self.t_s = t_s
+        self._accel_rad_s2 = accel_rad_s2
+        self._latch_due_sensors()
+        return self._next_due
 
     def still_gyro_samples(self, count: int) -> list[tuple[int, int, int]]:
         """Gyro readings with the bike held still by hand (the boot calibration's input).

@@ -1,0 +1,184 @@
+"""The ``bikelab`` command line.
+
+    bikelab serve      the dashboard (FastAPI + viser) on one URL
+    bikelab simulate   a headless run, as fast as it goes, with a JSON summary
+    bikelab params     the whole parameter set and the derived quantities, as JSON
+    bikelab fakebot    the simulated robot behind the serial protocol
+
+A bad flag or value gets a one-line message on stderr and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+from collections.abc import Sequence
+from dataclasses import astuple
+
+from app.params import LabParams, ParamError, fields, flatten, with_assignments
+
+
+class UsageError(Exception):
+    """A bad command line: reported in one line, exit status 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, not argparse's usage dump
+        raise UsageError(f"{self.prog}: {message}")
+
+
+def _finite(kind: type, lo: float | None = None, hi: float | None = None):
+    def convert(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a {kind.__name__}") from None
+        if isinstance(value, float) and not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+        if (lo is not None and value < lo) or (hi is not None and value > hi):
+            raise argparse.ArgumentTypeError(f"{text} is outside {lo}..{hi}")
+        return value
+    convert.__name__ = kind.__name__
+    return convert
+
+
+def _push(text: str) -> tuple[float, float]:
+    try:
+        t_text, j_text = text.split(":", 1)
+        t, j = float(t_text), float(j_text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected TIME_S:IMPULSE_NS, e.g. 2.0:0.02") from None
+    if not (math.isfinite(t) and math.isfinite(j)) or t < 0 or abs(j) > 10.0:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: time must be >= 0 and |impulse| <= 10 N·s, both finite")
+    return t, j
+
+
+def _choices(name: str) -> tuple[str, ...]:
+    return next(f.choices for f in fields() if f.name == name)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = _Parser(prog="bikelab", description="Bike Lab: learn balance control on a "
+                 "reaction-wheel bicycle robot, simulated or real.")
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    p = sub.add_parser("params", help="print every parameter and the derived quantities")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="change a parameter first (repeatable)")
+
+    s = sub.add_parser("simulate", help="run headless as fast as possible")
+    s.add_argument("--duration", type=_finite(float, 0.005, 3600.0), default=10.0, metavar="S",
+                   help="simulated seconds (default 10)")
+    s.add_argument("--lean0-deg", type=_finite(float, -89.0, 89.0), default=3.0, metavar="D",
+                   help="starting lean in degrees, positive to the left (default 3)")
+    s.add_argument("--controller", choices=_choices("controller.kind"),
+                   help="balance law (default: the parameter set's, pid_wheel)")
+    s.add_argument("--estimator", choices=_choices("estimator.kind"),
+                   help="lean estimator (default: complementary)")
+    s.add_argument("--push", type=_push, action="append", default=[], metavar="T:IMPULSE_NS",
+                   help="a shove at time T of IMPULSE N·s at the axle, sign = direction")
+    s.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="any parameter by its dotted name (repeatable)")
+    s.add_argument("--seed", type=_finite(int, 0, 2**63 - 1), default=0,
+                   help="random seed for sensor noise (default 0)")
+    s.add_argument("--csv", metavar="FILE", help="write one row per control period")
+
+    v = sub.add_parser("serve", help="start the dashboard")
+    v.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    v.add_argument("--port", type=_finite(int, 1, 65535), default=8000,
+                   help="HTTP port (default 8000)")
+    v.add_argument("--viser-port", type=_finite(int, 0, 65535), default=0,
+                   help="port for the 3D scene's own server (default: any free port)")
+    v.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="starting parameters (repeatable)")
+
+    try:
+        from app.fakebot import add_fakebot_parser
+    except ImportError:
+        pass
+    else:
+        add_fakebot_parser(sub)
+    return ap
+
+
+def _params(assignments: Sequence[str], extra: Sequence[str] = ()) -> LabParams:
+    return with_assignments(LabParams(), [*extra, *assignments])
+
+
+def cmd_params(args: argparse.Namespace) -> int:
+    p = _params(args.set)
+    out = flatten(p.model_dump())
+    out["derived"] = p.derived()
+    print(json.dumps(out, indent=2, ensure_ascii=False))
+    return 0
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from app.wiring import Record, SimBike, run
+
+    extra = []
+    if args.controller:
+        extra.append(f"controller.kind={args.controller}")
+    if args.estimator:
+        extra.append(f"estimator.kind={args.estimator}")
+    params = _params(args.set, extra)
+    bike = SimBike(params, seed=args.seed, lean_deg=args.lean0_deg)
+    if args.csv:
+        try:
+            handle = open(args.csv, "w", newline="")  # noqa: SIM115 - closed below
+        except OSError as exc:
+            raise UsageError(f"bikelab simulate: cannot write {args.csv}: {exc.strerror}") from None
+        writer = csv.writer(handle)
+        writer.writerow(Record.CSV_COLUMNS)
+
+        def on_record(rec: Record) -> None:
+            writer.writerow(_csv_row(astuple(rec)))
+    else:
+        handle = None
+        on_record = None
+    try:
+        summary = run(bike, args.duration, args.push, on_record=on_record)
+    finally:
+        if handle:
+            handle.close()
+    print(json.dumps(summary.as_dict(), indent=2))
+    return 0
+
+
+def _csv_row(values: tuple) -> list:
+    return [int(v) if isinstance(v, bool) else (f"{v:.6g}" if isinstance(v, float) else v)
+            for v in values]
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    from app.server import serve
+
+    return serve(host=args.host, port=args.port, viser_port=args.viser_port,
+                 params=_params(args.set))
+
+
+COMMANDS = {"params": cmd_params, "simulate": cmd_simulate, "serve": cmd_serve}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        handler = COMMANDS.get(args.command) or getattr(args, "handler", None)
+        return handler(args)
+    except UsageError as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    except ParamError as exc:
+        print(f"bikelab: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,70 @@
+"""A fixed-size ring of telemetry rows: it feeds the plots, the WebSocket and the CSV.
+
+Memory is allocated once (``capacity`` rows of float64), so a session's state stays
+bounded however long it runs. Writing a row costs one numpy row assignment.
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Sequence
+
+import numpy as np
+
+
+class TelemetryRing:
+    """Rows of named float columns, oldest overwritten first."""
+
+    def __init__(self, columns: Sequence[str], capacity: int) -> None:
+        if capacity < 2:
+            raise ValueError("capacity must be at least 2")
+        self.columns = tuple(columns)
+        self.capacity = capacity
+        self._data = np.zeros((capacity, len(self.columns)))
+        self._next = 0
+        self._count = 0
+
+    def __len__(self) -> int:
+        return self._count
+
+    def clear(self) -> None:
+        self._next = 0
+        self._count = 0
+
+    def append(self, row: Sequence[float]) -> None:
+        self._data[self._next] = row
+        self._next = (self._next + 1) % self.capacity
+        if self._count < self.capacity:
+            self._count += 1
+
+    def last_rows(self, n: int | None = None) -> np.ndarray:
+        """The newest ``n`` rows (all if None), oldest first, as a copy."""
+        n = self._count if n is None else max(0, min(n, self._count))
+        if n == 0:
+            return np.empty((0, len(self.columns)))
+        end = self._next
+        start = end - n
+        if start >= 0:
+            return self._data[start:end].copy()
+        return np.concatenate((self._data[start:], self._data[:end]))
+
+    def since(self, t_s: float, time_column: str = "t_s") -> np.ndarray:
+        """Rows whose time is after ``t_s``."""
+        rows = self.last_rows()
+        if rows.size == 0:
+            return rows
+        col = self.columns.index(time_column)
+        return rows[rows[:, col] > t_s]
+
+    def last_seconds(self, seconds: float, time_column: str = "t_s") -> np.ndarray:
+        rows = self.last_rows()
+        if rows.size == 0:
+            return rows
+        col = self.columns.index(time_column)
+        return rows[rows[:, col] >= rows[-1, col] - seconds]
+
+    def to_csv(self, rows: np.ndarray) -> str:
+        out = io.StringIO()
+        out.write(",".join(self.columns) + "\n")
+        np.savetxt(out, rows, delimiter=",", fmt="%.6g")
+        return out.getvalue()
