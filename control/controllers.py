@@ -102,7 +102,8 @@ class PidLean:
         self.kw = params.kw_nm_s_rad if self.wheel_feedback else 0.0
 
     def update(self, est: Estimate, dt: float) -> BridgeCommand:
-        tau = self.pid.update(est.lean_rad, dt) + self.kw * est.wheel_speed_rad_s
+        # D on the gyro's rate, not on the differenced estimate (see control/pid.py).
+        tau = self.pid.update(est.lean_rad, dt, est.lean_rate_rad_s) + self.kw * est.wheel_speed_rad_s
         self.torque_nm = tau
         return self.driver.command(tau, est.wheel_speed_rad_s)
 

@@ -5,7 +5,10 @@
 - e = setpoint − y. Here the setpoint is upright and y is the lean, written so that a
   positive lean gives a positive wheel torque: u = Kp·y + Ki·∫y + Kd·ẏ.
 - Derivative on measurement, so a setpoint change gives no kick, through a first-order
-  low-pass of cut-off ``d_filter_hz``.
+  low-pass of cut-off ``d_filter_hz``. When the caller has a rate sensor (the gyro) it
+  passes the measured rate ``y_rate`` and that is used instead of differencing ``y``:
+  a differenced filter estimate carries the accelerometer's motion error (the
+  complementary filter's pull, (1 − α)/dt times that error) straight into the D term.
 - Anti-windup: the integral's contribution is clamped to ±``integral_limit``, and it stops
   growing while the output is saturated in the same direction.
 - Output clamped to ±``output_limit``.
@@ -44,8 +47,10 @@ class Pid:
         self.p_term = self.i_term = self.d_term = 0.0
         self._last_out = 0.0
 
-    def update(self, y: float, dt: float) -> float:
-        if self._prev is None:
+    def update(self, y: float, dt: float, y_rate: float | None = None) -> float:
+        if y_rate is not None:
+            raw_rate = y_rate
+        elif self._prev is None:
             raw_rate = 0.0
         else:
             raw_rate = (y - self._prev) / dt

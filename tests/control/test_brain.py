@@ -1,0 +1,165 @@
+"""Property tests over every controller × estimator pair (after dm_control's suite_test),
+the hardware command's validation, the torque driver and the tilt cutoff."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from control.brain import Brain, BrainConfig
+from control.driver import MotorConstants, TorqueDriver
+from control.hw import PWM_MAX, BridgeCommand
+from control.lqr import bryson, closed_loop_poles, lqr
+from control.params import ControllerParams, EstimatorParams, SafetyParams
+from control.pid import Pid
+from control.safety import TiltCutoff
+from sim.imu import Gy80
+from sim.params import BikeParams, SensorParams
+from sim.reference import linear_model
+
+ESTIMATORS = ("gravity", "gyro", "complementary", "dcm")
+CONTROLLERS = ("off", "seed", "pid", "pid_wheel", "lqr")
+MOTOR = MotorConstants(0.0535, 0.069, 2.18, 10.0, 2.0)
+
+
+def lqr_gains() -> tuple[float, float, float]:
+    a, b = linear_model(BikeParams())
+    q, r = bryson([math.radians(3.0), 0.5, 100.0], 0.1)
+    k = -lqr(a, b, q, r)[0]
+    return (float(k[0]), float(k[1]), float(k[2]))
+
+
+def make_brain(estimator: str, controller: str) -> Brain:
+    return Brain(BrainConfig(
+        estimator=EstimatorParams(kind=estimator),
+        controller=ControllerParams(kind=controller),
+        safety=SafetyParams(),
+        motor=MOTOR,
+        counts_per_rev=400,
+        lqr_gains=lqr_gains() if controller == "lqr" else None,
+    ))
+
+
+def raw_samples(seed: int, n: int = 400):
+    """GY-80 counts of a board swinging through ±30° (past the cutoff) with an encoder."""
+    imu = Gy80(BikeParams(), SensorParams(), np.random.default_rng(seed))
+    out = []
+    for k in range(n):
+        t = k * 0.005
+        theta, rate = math.radians(30) * math.sin(3 * t), math.radians(30) * 3 * math.cos(3 * t)
+        imu.sample_accel(theta, rate, -9 * theta)
+        imu.sample_gyro(rate)
+        imu.sample_mag(theta, 0.5)
+        out.append((imu.accel, imu.gyro, imu.mag, int(200 * math.sin(t) * k)))
+    return out
+
+
+class Raw:
+    __slots__ = ("accel", "encoder_count", "gyro", "mag")
+
+    def __init__(self, accel, gyro, mag, encoder_count):
+        self.accel, self.gyro, self.mag, self.encoder_count = accel, gyro, mag, encoder_count
+
+
+def trace(brain: Brain, samples) -> list[tuple]:
+    out = []
+    for s in samples:
+        cmd = brain.update(Raw(*s), 0.005)
+        out.append((cmd.in1, cmd.in2, cmd.pwm, brain.lean_rad, brain.wheel_speed_rad_s,
+                    brain.torque_demand_nm, brain.armed))
+    return out
+
+
+PAIRS = list(itertools.product(ESTIMATORS, CONTROLLERS))
+
+
+@pytest.mark.parametrize("estimator,controller", PAIRS)
+def test_every_pair_gives_finite_outputs_and_valid_commands(estimator, controller):
+    brain = make_brain(estimator, controller)
+    for in1, in2, pwm, lean, wheel, torque, armed in trace(brain, raw_samples(1)):
+        assert in1 in (0, 1) and in2 in (0, 1)
+        assert isinstance(pwm, int) and 0 <= pwm <= PWM_MAX
+        assert math.isfinite(lean) and math.isfinite(wheel) and math.isfinite(torque)
+        assert isinstance(armed, bool)
+
+
+@pytest.mark.parametrize("estimator,controller", PAIRS)
+def test_every_pair_is_deterministic_and_shares_no_state(estimator, controller):
+    samples = raw_samples(2)
+    a, b = make_brain(estimator, controller), make_brain(estimator, controller)
+    first = trace(a, samples)
+    assert first == trace(b, samples)
+    assert trace(make_brain(estimator, controller), samples) == first  # a fresh brain agrees
+
+
+@pytest.mark.parametrize("estimator", ESTIMATORS)
+def test_tilt_cutoff_coasts_past_the_cutoff_for_every_estimator(estimator):
+    brain = make_brain(estimator, "pid_wheel")
+    cut = [(pwm, armed) for (_, _, pwm, lean, _, _, armed) in trace(brain, raw_samples(3))
+           if abs(lean) > math.radians(26)]
+    assert cut, "the swing should pass the 25° cutoff"
+    assert all(pwm == 0 and not armed for pwm, armed in cut)
+
+
+@given(in1=st.integers(-3, 3), in2=st.integers(-3, 3), pwm=st.integers(-300, 600))
+def test_bridge_command_accepts_exactly_the_arduinos_values(in1, in2, pwm):
+    valid = in1 in (0, 1) and in2 in (0, 1) and 0 <= pwm <= PWM_MAX
+    if valid:
+        assert BridgeCommand(in1, in2, pwm).pwm == pwm
+    else:
+        with pytest.raises(ValueError):
+            BridgeCommand(in1, in2, pwm)
+
+
+@pytest.mark.parametrize("pwm", [1.5, float("nan")])
+def test_bridge_command_refuses_a_fractional_or_nan_duty(pwm):
+    with pytest.raises(ValueError):
+        BridgeCommand(1, 0, pwm)
+
+
+@given(torque=st.floats(-1.0, 1.0), speed=st.floats(-150.0, 150.0), limit=st.floats(10.0, 100.0))
+def test_driver_command_is_valid_and_points_the_way_of_the_voltage(torque, speed, limit):
+    driver = TorqueDriver(MOTOR, limit)
+    cmd = driver.command(torque, speed)
+    assert cmd.pwm <= round(PWM_MAX * limit / 100) + 1
+    clamped = max(-0.107, min(0.107, torque))
+    volts = clamped * MOTOR.resistance_ohm / MOTOR.k_t_nm_a + MOTOR.k_e_v_s_rad * speed
+    if cmd.pwm:
+        assert cmd.mode == ("forward" if volts > 0 else "reverse")
+
+
+def test_driver_delivers_the_asked_torque_below_the_limits():
+    driver = TorqueDriver(MOTOR, 100.0)
+    speed = 30.0
+    cmd = driver.command(0.05, speed)
+    volts = cmd.pwm / PWM_MAX * MOTOR.supply_v
+    torque = MOTOR.k_t_nm_a * (volts - MOTOR.k_e_v_s_rad * speed) / MOTOR.resistance_ohm
+    assert torque == pytest.approx(0.05, abs=MOTOR.k_t_nm_a * MOTOR.supply_v / PWM_MAX / MOTOR.resistance_ohm)
+
+
+def test_tilt_cutoff_rearms_only_after_holding_near_upright():
+    cut = TiltCutoff(25.0, 2.0, 0.5)
+    assert not cut.update(math.radians(30), 0.01)
+    assert not cut.update(math.radians(10), 0.01)  # back inside the cutoff is not enough
+    for _ in range(49):
+        assert not cut.update(math.radians(1), 0.01)
+    assert cut.update(math.radians(1), 0.01)
+
+
+def test_lqr_gains_place_the_references_closed_loop_poles():
+    a, b = linear_model(BikeParams())
+    poles = closed_loop_poles(a, b, -np.array([lqr_gains()]))
+    assert np.all(poles.real < 0)
+    assert sorted(poles.real) == pytest.approx([-31.5, -9.5, -1.1], abs=0.5)
+
+
+def test_pid_d_term_uses_the_gyro_rate_when_given():
+    pid = Pid(0.0, 0.0, 1.0, 1000.0, 0.0, 10.0)
+    for _ in range(200):
+        out = pid.update(0.0, 0.005, y_rate=0.3)  # the angle says still, the gyro says 0.3 rad/s
+    assert out == pytest.approx(0.3, rel=1e-3)
