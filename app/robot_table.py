@@ -1,0 +1,139 @@
+"""The robot's parameter table: which schema leaves the firmware holds, with their limits.
+
+One table feeds the firmware's ``limits.h`` (through ``app.gen_limits``), the fakebot and
+the host client, so a limit is written once: in the pydantic schema.
+
+Most entries are leaves of ``app.params.LabParams`` under their dotted names. Two are the
+firmware's own and live in ``FirmwareParams`` below, under ``firmware.``:
+
+| name                 | meaning                                                        |
+|----------------------|----------------------------------------------------------------|
+| firmware.stop_mode   | what "stop" puts on the L298: coast (EN low) or brake (IN1=IN2) |
+| firmware.watchdog_ms | passthrough: stop the wheel if no command arrives for this long  |
+
+The firmware runs a subset of the lab's estimators and controllers (no DCM, no LQR: the
+LQR gains are designed with scipy on the host). Those choices are listed per field.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, replace
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from app.params import FieldInfo, fields
+
+StopMode = Literal["coast", "brake"]
+
+
+class FirmwareParams(BaseModel):
+    """Settings only the robot's firmware has (no simulated counterpart)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    stop_mode: StopMode = Field(
+        "coast", description="What a stop puts on the L298: coast (EN low) or brake (IN1 = IN2).")
+    watchdog_ms: int = Field(
+        100, ge=20, le=2000,
+        description="Passthrough: the wheel stops if the host sends nothing for this long.",
+        json_schema_extra={"unit": "ms", "step": 10},
+    )
+
+
+FIRMWARE_RATE_HZ = 200
+"""The firmware's fixed loop rate (controller.rate_hz is a simulation setting)."""
+
+ROBOT_FIELD_NAMES: tuple[str, ...] = (
+    "estimator.kind",
+    "estimator.accel_lowpass_alpha",
+    "estimator.complementary_alpha",
+    "estimator.accel_trust_window_g",
+    "estimator.wheel_speed_alpha",
+    "estimator.gyro_calibration_s",
+    "controller.kind",
+    "controller.kp_nm_rad",
+    "controller.ki_nm_rad_s",
+    "controller.kd_nm_s_rad",
+    "controller.d_filter_hz",
+    "controller.kw_nm_s_rad",
+    "controller.integral_limit_nm",
+    "controller.output_limit_pct",
+    "controller.seed_gain_pwm_deg2",
+    "safety.tilt_cutoff_deg",
+    "safety.rearm_deg",
+    "safety.rearm_hold_s",
+    "motor.k_t_nm_a",
+    "motor.k_e_v_s_rad",
+    "motor.resistance_ohm",
+    "motor.battery_v",
+    "motor.l298_drop_v",
+    "motor.current_limit_a",
+    "sensors.encoder.counts_per_rev",
+    "firmware.stop_mode",
+    "firmware.watchdog_ms",
+)
+
+FIRMWARE_CHOICES: dict[str, tuple[str, ...]] = {
+    "estimator.kind": ("gravity", "gyro", "complementary"),
+    "controller.kind": ("off", "seed", "pid", "pid_wheel"),
+}
+"""The choices the firmware implements, where it implements fewer than the lab."""
+
+
+@dataclass(frozen=True)
+class RobotField:
+    """One parameter the robot holds, with the choices the firmware supports."""
+
+    info: FieldInfo
+    choices: tuple[str, ...]  # supported choices (kind == "choice"), else ()
+
+    @property
+    def name(self) -> str:
+        return self.info.name
+
+    @property
+    def kind(self) -> str:
+        return self.info.kind
+
+    @property
+    def lo(self) -> float:
+        return float(self.info.lo) if self.info.lo is not None else 0.0
+
+    @property
+    def hi(self) -> float:
+        if self.info.kind == "choice":
+            return float(len(self.choices) - 1)
+        return float(self.info.hi) if self.info.hi is not None else 0.0
+
+    @property
+    def unit(self) -> str:
+        """The unit as the wire carries it: '-' for a dimensionless number."""
+        return self.info.unit or "-"
+
+    @property
+    def default(self):
+        return self.info.default
+
+
+def robot_fields() -> list[RobotField]:
+    """The robot's parameters, in table order (the firmware's index order)."""
+    index = {f.name: f for f in fields()}
+    index.update({f.name: f for f in fields(FirmwareParams, "firmware.")})
+    out = []
+    for name in ROBOT_FIELD_NAMES:
+        info = index[name]
+        choices = FIRMWARE_CHOICES.get(name, info.choices)
+        if info.kind == "choice":
+            info = replace(info, lo=0.0, hi=float(len(choices) - 1))
+        out.append(RobotField(info, tuple(choices)))
+    return out
+
+
+def schema_id(table: list[RobotField] | None = None) -> str:
+    """Eight hex digits naming this table (names, kinds, bounds, choices), for READY."""
+    table = robot_fields() if table is None else table
+    text = "\n".join(
+        f"{f.name}|{f.kind}|{f.lo!r}|{f.hi!r}|{f.unit}|{','.join(f.choices)}" for f in table)
+    return hashlib.sha256(text.encode()).hexdigest()[:8]
