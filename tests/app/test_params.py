@@ -1,0 +1,77 @@
+"""The parameter tree refuses bad values whole, and leaves the current set unchanged."""
+
+from __future__ import annotations
+
+import pytest
+
+from app.params import LabParams, ParamError, apply_patch, fields, with_assignments
+
+BAD_PATCHES = {
+    "nan": {"controller": {"kp_nm_rad": float("nan")}},
+    "inf": {"motor": {"battery_v": float("inf")}},
+    "minus_inf": {"bike": {"frame_mass_kg": float("-inf")}},
+    "above_bound": {"controller": {"kp_nm_rad": 11.0}},
+    "below_bound": {"physics": {"rate_hz": 500}},
+    "unknown_field": {"controller": {"kq_nm_rad": 1.0}},
+    "unknown_section": {"brakes": {"kp": 1.0}},
+    "non_whole_rate_ratio": {"controller": {"rate_hz": 300}},
+    "rearm_at_cutoff": {"safety": {"rearm_deg": 10.0, "tilt_cutoff_deg": 10.0}},
+    "rearm_above_cutoff": {"safety": {"rearm_deg": 20.0, "tilt_cutoff_deg": 10.0}},
+    "bad_choice": {"controller": {"kind": "mpc"}},
+    "not_a_number": {"controller": {"kp_nm_rad": "lots"}},
+    "not_an_object": ["controller"],
+}
+
+
+@pytest.mark.parametrize("name", sorted(BAD_PATCHES))
+def test_bad_patch_is_refused_and_the_original_is_unchanged(name):
+    current = apply_patch(LabParams(), {"controller": {"kp_nm_rad": 2.0}})
+    before = current.model_dump()
+    with pytest.raises(ParamError) as info:
+        apply_patch(current, BAD_PATCHES[name])
+    assert info.value.errors and all("msg" in e for e in info.value.errors)
+    assert current.model_dump() == before
+
+
+def test_a_mixed_patch_is_all_or_nothing():
+    current = LabParams()
+    with pytest.raises(ParamError):
+        apply_patch(current, {"controller": {"kp_nm_rad": 2.0, "kd_nm_s_rad": 5.0}})
+    assert current.controller.kp_nm_rad == LabParams().controller.kp_nm_rad
+
+
+@pytest.mark.parametrize("text", [
+    "controller.kp_nm_rad=NaN", "controller.kp_nm_rad=Infinity", "controller.kp_nm_rad=-Infinity",
+    "controller.kp_nm_rad=99", "controller.kp_nm_rad=abc", "controller.nope=1", "kp=1",
+    "controller.kp_nm_rad", "controller.rate_hz=300", "controller.kp_nm_rad=true",
+])
+def test_bad_assignment_is_refused(text):
+    with pytest.raises(ParamError):
+        with_assignments(LabParams(), [text])
+
+
+def test_good_patch_applies_and_rates_that_divide_are_accepted():
+    p = with_assignments(LabParams(), ["controller.rate_hz=250", "controller.kp_nm_rad=2.5"])
+    assert p.controller.rate_hz == 250 and p.steps_per_control == 4
+    assert p.controller.kp_nm_rad == 2.5
+
+
+def test_out_of_bounds_error_names_the_field_and_its_allowed_range():
+    with pytest.raises(ParamError) as info:
+        apply_patch(LabParams(), {"controller": {"kp_nm_rad": 11.0}})
+    err = info.value.errors[0]
+    assert err["field"] == "controller.kp_nm_rad"
+    assert err["max"] == 10.0
+
+
+def test_every_numeric_field_has_bounds_a_step_a_unit_key_and_a_description():
+    for f in fields():
+        assert f.description, f.name
+        if f.kind in ("float", "int"):
+            assert f.lo is not None and f.hi is not None and f.lo <= f.default <= f.hi, f.name
+            assert f.step is not None and f.step > 0, f.name
+
+
+def test_derived_values_follow_their_inputs():
+    heavy = apply_patch(LabParams(), {"bike": {"wheel_density_kg_m3": 7850.0}})
+    assert heavy.derived()["wheel_spin_inertia_kgm2"] > 2.5 * LabParams().derived()["wheel_spin_inertia_kgm2"]

@@ -1,0 +1,81 @@
+"""Headless runs of plant + brain: the default controller stands, angle-only PID runs away,
+the seed controller falls, and a seed reproduces a run bit for bit."""
+
+from __future__ import annotations
+
+import pytest
+
+from app.params import LabParams, with_assignments
+from app.wiring import Record, SimBike, run
+
+NO_LOAD = LabParams().derived()["wheel_no_load_speed_rad_s"]
+
+
+def params(*assignments: str) -> LabParams:
+    return with_assignments(LabParams(), list(assignments))
+
+
+def test_default_controller_stands_60_s_over_ten_seeds_with_a_crooked_imu():
+    p = params("bike.imu_offset_deg=1")
+    for seed in range(10):
+        s = run(SimBike(p, seed=seed), 60.0)
+        assert not s.fell, f"seed {seed} fell at {s.fall_time_s} s"
+        assert s.max_abs_lean_deg < 3.0, seed
+        # A finite, bounded wheel speed: well below no-load (≈138 rad/s).
+        assert s.peak_abs_wheel_speed_rad_s < 0.5 * NO_LOAD, seed
+
+
+@pytest.mark.parametrize("impulse_ns", [0.04, -0.04])
+def test_default_controller_recovers_from_a_push_and_settles(impulse_ns):
+    s = run(SimBike(params("bike.imu_offset_deg=1"), seed=3), 6.0, pushes=[(2.0, impulse_ns)])
+    assert not s.fell
+    assert s.max_abs_lean_deg > 1.0  # the push really moved it
+    assert s.settle_time_s is not None and s.settle_time_s < 2.0
+    assert abs(s.final_lean_deg) < 1.0
+
+
+def test_angle_only_pid_lets_the_wheel_run_away_and_falls():
+    records: list[Record] = []
+    s = run(SimBike(params("controller.kind=pid", "bike.imu_offset_deg=1"), seed=0), 15.0,
+            on_record=records.append)
+    assert s.fell and s.fall_time_s < 10.0
+    # The wheel climbed toward its no-load speed before the fall: no torque was left.
+    assert s.peak_abs_wheel_speed_rad_s > 0.75 * NO_LOAD
+    early = max(abs(r.wheel_speed_rad_s) for r in records if r.t_s < 1.0)
+    assert early < 0.5 * s.peak_abs_wheel_speed_rad_s
+
+
+def test_seed_controller_runs_but_cannot_hold_the_bike():
+    records: list[Record] = []
+    s = run(SimBike(params("controller.kind=seed"), seed=0, lean_deg=2.0), 5.0, on_record=records.append)
+    assert any(r.pwm_duty > 0 for r in records)  # it did drive the motor
+    assert s.fell
+
+
+def test_controller_off_falls_like_a_stick():
+    s = run(SimBike(params("controller.kind=off"), seed=0, lean_deg=2.0), 3.0)
+    assert s.fell and s.fall_time_s < 1.0
+
+
+def trajectory(p: LabParams, seed: int, seconds: float = 3.0) -> list[tuple]:
+    out: list[tuple] = []
+    run(SimBike(p, seed=seed, lean_deg=2.0), seconds, pushes=[(1.0, 0.03)],
+        on_record=lambda r: out.append(tuple(getattr(r, c) for c in Record.CSV_COLUMNS)))
+    return out
+
+
+@pytest.mark.parametrize("kind", ["pid_wheel", "lqr"])
+def test_same_seed_gives_the_same_trajectory_bit_for_bit(kind):
+    p = params(f"controller.kind={kind}")
+    a, b = trajectory(p, 7), trajectory(p, 7)
+    assert len(a) == 600
+    assert a == b  # exact equality of every CSV field
+
+
+def test_different_seeds_give_different_trajectories():
+    p = LabParams()
+    a, b = trajectory(p, 1), trajectory(p, 2)
+    assert a != b
+    # ...in the sensed quantities, not just by a hair somewhere.
+    lean_est = Record.CSV_COLUMNS.index("lean_est_deg")
+    assert sum(x[lean_est] != y[lean_est] for x, y in zip(a, b, strict=True)) > 500
