@@ -153,10 +153,18 @@ class ParamError(ValueError):
 
 
 def _error_list(exc: ValidationError) -> list[dict[str, Any]]:
+    return describe_errors(exc.errors())
+
+
+def describe_errors(errors: list[dict[str, Any]], skip: int = 0) -> list[dict[str, Any]]:
+    """pydantic's error dicts, named by dotted field with its bounds, without the input.
+
+    ``skip`` drops leading location parts (FastAPI puts "body" first).
+    """
     index = {f.name: f for f in fields()}
     out = []
-    for e in exc.errors():
-        loc = ".".join(str(p) for p in e["loc"])
+    for e in errors:
+        loc = ".".join(str(p) for p in e["loc"][skip:])
         info = index.get(loc)
         bounds = {"min": info.lo, "max": info.hi, "unit": info.unit} if info else {}
         msg = f"{loc}: {e['msg']}" if loc else e["msg"]

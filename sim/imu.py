@@ -11,7 +11,9 @@ What each chip reads
     |-----------|-------------------------------------------------|--------------|-------------------|
     | ADXL345   | specific force a − g of its mount point         | 256 LSB/g    | −512..511 (±2 g)  |
     | L3G4200D  | angular rate of the frame                       | 8.75 mdps/LSB| −32768..32767     |
-    | HMC5883L  | Earth's field + hard-iron bias + motor's field  | 1090 LSB/Ga  | −2048..2047, else −4096; order X, Z, Y |
+    | HMC5883L  | Earth's field + hard-iron bias + motor's field  | 1090 LSB/Ga  | ±2047, −4096 = overflow |
+
+    The HMC5883L's registers come in the order X, Z, Y.
     | encoder   | wheel angle relative to the frame               | counts/rev   | int32             |
 
     The accelerometer sees the kinematic acceleration of its mount point, not just gravity

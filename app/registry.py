@@ -1,0 +1,84 @@
+"""The sessions of one server: one shared bike, or one bike per student.
+
+- ``shared`` mode: every browser and API caller drives the main session (the single-bike
+  dashboard, or a lecture demo on the projector).
+- ``per_student`` mode: each browser gets a session of its own, found again by its id
+  after a reload; idle sessions are reaped after ``idle_s``, and new ones are refused
+  past ``cap``.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+from app.params import LabParams
+from app.session import Session
+
+
+class CapacityError(RuntimeError):
+    """No room for another session."""
+
+
+class SessionRegistry:
+    def __init__(self, params: LabParams | None = None, mode: str = "shared",
+                 cap: int = 40, idle_s: float = 1800.0, seed: int = 0) -> None:
+        if mode not in ("shared", "per_student"):
+            raise ValueError("mode must be 'shared' or 'per_student'")
+        self.mode = mode
+        self.cap = cap
+        self.idle_s = idle_s
+        self.base_params = params or LabParams()
+        self._seed = seed
+        self._lock = threading.Lock()
+        self.main = Session(self.base_params, seed=seed, session_id="main")
+        self._sessions: dict[str, Session] = {"main": self.main}
+
+    def all(self) -> list[Session]:
+        with self._lock:
+            return list(self._sessions.values())
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._sessions)
+
+    def get(self, session_id: str | None) -> Session | None:
+        if session_id is None:
+            return None
+        with self._lock:
+            s = self._sessions.get(session_id)
+        if s is not None:
+            s.last_seen = time.monotonic()
+        return s
+
+    def create(self, params: LabParams | None = None) -> Session:
+        with self._lock:
+            if len(self._sessions) >= self.cap:
+                raise CapacityError(
+                    f"this lab is full ({self.cap} bikes); ask the teacher to raise the cap")
+            self._seed += 1
+            s = Session(params or self.base_params, seed=self._seed)
+            self._sessions[s.id] = s
+            return s
+
+    def for_visitor(self, session_id: str | None) -> Session:
+        """The session a browser or API caller drives."""
+        if self.mode == "shared":
+            return self.main
+        return self.get(session_id) or self.create()
+
+    def remove(self, session_id: str) -> bool:
+        if session_id == "main":
+            return False
+        with self._lock:
+            return self._sessions.pop(session_id, None) is not None
+
+    def reap(self, now: float | None = None) -> list[str]:
+        """Drop sessions nobody has looked at for ``idle_s``; returns their ids."""
+        now = time.monotonic() if now is None else now
+        with self._lock:
+            dead = [sid for sid, s in self._sessions.items()
+                    if sid != "main" and now - s.last_seen > self.idle_s]
+            for sid in dead:
+                del self._sessions[sid]
+        return dead
