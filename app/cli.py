@@ -89,11 +89,17 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--csv", metavar="FILE", help="write one row per control period")
 
     v = sub.add_parser("serve", help="start the dashboard")
-    v.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
-    v.add_argument("--port", type=_finite(int, 1, 65535), default=8000,
-                   help="HTTP port (default 8000)")
-    v.add_argument("--viser-port", type=_finite(int, 0, 65535), default=0,
-                   help="port for the 3D scene's own server (default: any free port)")
+    v.add_argument("--host", help="address to bind (default 127.0.0.1; env BIKELAB_HOST)")
+    v.add_argument("--port", type=_finite(int, 1, 65535),
+                   help="HTTP port (default 8000; env BIKELAB_PORT)")
+    v.add_argument("--viser-port", type=_finite(int, 0, 65535),
+                   help="loopback port for the 3D scene's own server (default: any free)")
+    v.add_argument("--mode", choices=("shared", "per_student"),
+                   help="one bike for all, or a bike per browser (env BIKELAB_MODE)")
+    v.add_argument("--max-sessions", type=_finite(int, 1, 500),
+                   help="refuse new bikes past this many (env BIKELAB_MAX_SESSIONS)")
+    v.add_argument("--idle-timeout-s", type=_finite(float, 10, 86400),
+                   help="forget an unseen student's bike after this long")
     v.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="starting parameters (repeatable)")
 
@@ -156,10 +162,24 @@ def _csv_row(values: tuple) -> list:
 
 
 def cmd_serve(args: argparse.Namespace) -> int:
-    from app.server import serve
+    from pydantic import ValidationError
 
-    return serve(host=args.host, port=args.port, viser_port=args.viser_port,
-                 params=_params(args.set))
+    from app.server import serve
+    from app.settings import Settings, SettingsError
+
+    overrides = {k: v for k, v in {
+        "host": args.host, "port": args.port, "viser_port": args.viser_port, "mode": args.mode,
+        "max_sessions": args.max_sessions, "idle_timeout_s": args.idle_timeout_s,
+    }.items() if v is not None}
+    try:
+        settings = Settings(**overrides)
+        settings, generated = settings.checked()
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        raise UsageError(f"bikelab serve: {'.'.join(map(str, err['loc']))}: {err['msg']}") from None
+    except SettingsError as exc:
+        raise UsageError(f"bikelab serve: {exc}") from None
+    return serve(settings, params=_params(args.set), token_generated=generated)
 
 
 COMMANDS = {"params": cmd_params, "simulate": cmd_simulate, "serve": cmd_serve}

@@ -28,6 +28,7 @@ from app.api import include_routers
 from app.loop import RealTimeLoop
 from app.params import LabParams
 from app.registry import SessionRegistry
+from app.settings import Settings
 
 STATIC = Path(__file__).resolve().parent.parent / "static"
 VISER_CLIENT = Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
@@ -42,11 +43,13 @@ def free_port(host: str = "127.0.0.1") -> int:
 class Lab:
     """Everything one server runs: sessions, loop, viser and the 3D lab on it."""
 
-    def __init__(self, params: LabParams | None = None, viser_port: int = 0,
-                 mode: str = "shared", cap: int = 40, idle_s: float = 1800.0) -> None:
-        self.registry = SessionRegistry(params, mode=mode, cap=cap, idle_s=idle_s)
+    def __init__(self, params: LabParams | None = None, settings: Settings | None = None) -> None:
+        self.settings = settings or Settings()
+        st = self.settings
+        self.registry = SessionRegistry(params, mode=st.mode, cap=st.max_sessions,
+                                        idle_s=st.idle_timeout_s)
         self.loop = RealTimeLoop(self.registry.all)
-        self.viser_port_wanted = viser_port
+        self.viser_port_wanted = st.viser_port
         self.viser: viser.ViserServer | None = None
         self.lab3d = None
         self.started = time.monotonic()
@@ -153,23 +156,28 @@ async def relay_to_viser(websocket: WebSocket, viser_port: int) -> None:
             await websocket.close()
 
 
-def serve(host: str = "127.0.0.1", port: int = 8000, viser_port: int = 0,
-          params: LabParams | None = None, mode: str = "shared", cap: int = 40,
-          idle_s: float = 1800.0) -> int:
+def serve(settings: Settings, params: LabParams | None = None,
+          token_generated: bool = False) -> int:
     """Run the dashboard until Ctrl-C; returns the exit status."""
-    lab = Lab(params, viser_port=viser_port, mode=mode, cap=cap, idle_s=idle_s)
-    app = create_app(lab)
-    config = uvicorn.Config(app, host=host, port=port, workers=1, log_level="warning",
-                            ws_max_size=64 * 1024 * 1024)
-    server = uvicorn.Server(config)
-    shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
+    host, port = settings.host, settings.port
     try:
         with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
             s.bind((host, port))
     except OSError as exc:
         print(f"bikelab serve: cannot listen on {host}:{port}: {exc.strerror}", file=sys.stderr)
         return 2
+    lab = Lab(params, settings=settings)
+    app = create_app(lab)
+    config = uvicorn.Config(app, host=host, port=port, workers=1, log_level="warning",
+                            ws_max_size=64 * 1024 * 1024)
+    server = uvicorn.Server(config)
+    shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
     print(f"Bike Lab is running. Open http://{shown}:{port}/ in a browser (Ctrl-C to stop).",
           flush=True)
+    if not settings.loopback:
+        print(f"Students on the network open http://<this machine's address>:{port}/", flush=True)
+    if token_generated:
+        token = settings.token.get_secret_value() if settings.token else ""
+        print(f"Operator token (teacher's controls, serial port): {token}", flush=True)
     server.run()
     return 0

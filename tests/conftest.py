@@ -13,6 +13,7 @@ import uvicorn
 
 from app.params import LabParams
 from app.server import Lab, create_app, free_port
+from app.settings import Settings
 
 
 @dataclass
@@ -32,8 +33,8 @@ class LiveServer:
         self.thread.join(10)
 
 
-def start_live_server(params: LabParams | None = None, **lab_kwargs) -> LiveServer:
-    lab = Lab(params, **lab_kwargs)
+def start_live_server(params: LabParams | None = None, **settings) -> LiveServer:
+    lab = Lab(params, settings=Settings(**settings))
     app = create_app(lab)
     port = free_port()
     config = uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", workers=1)
