@@ -1,0 +1,12 @@
+// Program-memory access that compiles both for the AVR and on the host.
+#pragma once
+#ifdef __AVR__
+#include <avr/pgmspace.h>
+#else
+#include <string.h>
+#define PROGMEM
+#define memcpy_P memcpy
+#define strlen_P strlen
+#define strcmp_P strcmp
+#define pgm_read_byte(p) (*(const uint8_t*)(p))
+#endif

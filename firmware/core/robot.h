@@ -1,0 +1,103 @@
+// The robot behind the serial protocol (docs/protocol.md): parameters in RAM, the
+// command handler, modes (stop / tune / passthrough), the heartbeat watchdog, telemetry
+// and the calibration procedures. Plain C++; the sketch supplies the I/O.
+#pragma once
+#include <stdint.h>
+
+#include "brain.h"
+#include "limits.h"
+
+namespace bikelab {
+
+static const uint8_t kMaxLine = 120;  // bytes, CRC and newline included
+static const char kFirmwareVersion[] = "0.1.0";
+
+// What the robot needs from its board: a way to send bytes, and its EEPROM.
+class Io {
+ public:
+  virtual ~Io() {}
+  virtual void write(const char* data, uint8_t n) = 0;
+  virtual void eeprom_read(uint16_t addr, void* dst, uint16_t n) = 0;
+  virtual void eeprom_write(uint16_t addr, const void* src, uint16_t n) = 0;
+};
+
+struct Counters {
+  uint16_t rx, crc, lng, bad, nak, wdt, cut;
+};
+
+enum Mode : uint8_t { MODE_STOP = 0, MODE_TUNE = 1, MODE_PASS = 2 };
+
+class Robot {
+ public:
+  explicit Robot(Io* io) : values(), brain(values), io_(io) {}
+
+  // At boot: values and accelerometer calibration from EEPROM (defaults if blank or
+  // corrupt), the boot counter bumped. The sketch then measures the gyro bias and calls
+  // ready().
+  void begin();
+  void ready();
+
+  // Bytes from the host, one at a time; whole lines are checked and acted on.
+  void feed(uint8_t byte, uint32_t now_ms);
+
+  // One control period: returns the pins to write, and sends TEL / RAW / EVT.
+  BridgeCommand tick(const RawSample& s, uint32_t now_ms);
+
+  // Gyro bias at boot: fed still samples by the sketch.
+  void gyro_bias_from_sum(const int32_t sum[3], uint16_t n);
+  uint16_t gyro_calibration_samples() const;
+
+  float values[BIKELAB_N_PARAMS];
+  Brain brain;
+  Counters counters;
+  Mode mode;
+  uint16_t boot_id;
+
+ private:
+  void handle_line(char* line, uint8_t n, uint32_t now_ms);
+  void handle(uint16_t seq, char* verb, char** args, uint8_t nargs, uint32_t now_ms);
+  void cmd_set(uint16_t seq, char** args, uint8_t nargs);
+  void send_param(const char* verb, uint16_t seq, uint8_t i);
+  void nak_param(uint16_t seq, uint8_t i, const char* reason, const char* lo_override,
+                 const char* hi_override);
+  void send_ready(uint16_t seq);
+  void defaults();
+  void save();
+  bool load();
+  int find_param(const char* name) const;
+  void value_text(char* out, uint8_t i) const;
+  void choice_name(char* out, uint8_t i, uint8_t k) const;
+  int find_choice(uint8_t i, const char* name) const;
+
+  // Output: a body is built in tx_, then framed with its CRC.
+  void begin_line(const char* verb, uint16_t seq);
+  void add(const char* s);
+  void add_P(const char* s);
+  void add_num(float v);
+  void add_int(int32_t v);
+  void end_line();
+
+  Io* io_;
+  char rx_[kMaxLine];
+  uint8_t rx_len_;
+  bool rx_overflow_;
+  char tx_[kMaxLine + 8];
+  uint8_t tx_len_;
+
+  uint32_t last_host_ms_;
+  bool wdt_tripped_;
+  BridgeCommand pass_cmd_;
+  uint16_t cycle_;
+  uint8_t tel_every_;
+  bool was_armed_;
+
+  // Calibration in progress: 0 none, 1 gyro, 2 accel position.
+  uint8_t cal_kind_;
+  uint8_t cal_pos_;
+  uint16_t cal_seq_, cal_left_, cal_n_;
+  int32_t cal_sum_[3];
+  float acc_pos_[6][3];
+  uint8_t acc_have_;
+};
+
+}  // namespace bikelab

@@ -1,0 +1,121 @@
+#include "wire.h"
+
+#include <math.h>
+
+namespace bikelab {
+
+uint16_t crc16_update(uint16_t crc, uint8_t byte) {
+  crc ^= (uint16_t)byte << 8;
+  for (uint8_t i = 0; i < 8; ++i) crc = (crc & 0x8000) ? (uint16_t)((crc << 1) ^ 0x1021) : (uint16_t)(crc << 1);
+  return crc;
+}
+
+uint16_t crc16(const char* data, size_t n) {
+  uint16_t crc = 0xFFFF;
+  for (size_t i = 0; i < n; ++i) crc = crc16_update(crc, (uint8_t)data[i]);
+  return crc;
+}
+
+uint8_t format_int(char* out, int32_t v) {
+  char tmp[12];
+  uint8_t n = 0, len = 0;
+  uint32_t u = v < 0 ? (uint32_t)(-(v + 1)) + 1u : (uint32_t)v;
+  do { tmp[n++] = (char)('0' + u % 10); u /= 10; } while (u);
+  if (v < 0) out[len++] = '-';
+  while (n) out[len++] = tmp[--n];
+  out[len] = 0;
+  return len;
+}
+
+static double pow10i(int e) {
+  double r = 1.0, b = 10.0;
+  bool neg = e < 0;
+  unsigned k = (unsigned)(neg ? -e : e);
+  while (k) { if (k & 1) r *= b; b *= b; k >>= 1; }
+  return neg ? 1.0 / r : r;
+}
+
+uint8_t format_num(char* out, float value) {
+  double v = value;
+  uint8_t len = 0;
+  if (v == 0.0 || !(v == v)) { out[0] = '0'; out[1] = 0; return 1; }
+  if (v < 0) { out[len++] = '-'; v = -v; }
+  int e = (int)floor(log10(v));
+  double scaled = v * pow10i(5 - e);
+  uint32_t m = (uint32_t)(scaled + 0.5);
+  if (m >= 1000000UL) { m = (m + 5) / 10; ++e; }
+  if (m < 100000UL) { m = (uint32_t)(v * pow10i(6 - e) + 0.5); --e; }
+  char d[6];
+  for (int8_t i = 5; i >= 0; --i) { d[i] = (char)('0' + m % 10); m /= 10; }
+  int8_t last = 5;
+  while (last > 0 && d[last] == '0') --last;  // significant digits d[0..last]
+  if (e < -4 || e >= 6) {
+    out[len++] = d[0];
+    if (last > 0) { out[len++] = '.'; for (int8_t i = 1; i <= last; ++i) out[len++] = d[i]; }
+    out[len++] = 'e';
+    out[len++] = e < 0 ? '-' : '+';
+    int ae = e < 0 ? -e : e;
+    if (ae >= 100) out[len++] = (char)('0' + ae / 100);
+    out[len++] = (char)('0' + (ae / 10) % 10);
+    out[len++] = (char)('0' + ae % 10);
+  } else if (e >= 0) {
+    for (int8_t i = 0; i <= e; ++i) out[len++] = i <= last ? d[i] : '0';
+    if (last > e) { out[len++] = '.'; for (int8_t i = (int8_t)(e + 1); i <= last; ++i) out[len++] = d[i]; }
+  } else {
+    out[len++] = '0';
+    out[len++] = '.';
+    for (int i = -1; i > e; --i) out[len++] = '0';
+    for (int8_t i = 0; i <= last; ++i) out[len++] = d[i];
+  }
+  out[len] = 0;
+  return len;
+}
+
+bool parse_num(const char* s, float* out) {
+  uint8_t n = 0;
+  bool neg = false, any = false;
+  if (s[n] == '+' || s[n] == '-') neg = s[n++] == '-';
+  uint32_t mant = 0;
+  int exp10 = 0;
+  uint8_t digits = 0;
+  while (s[n] >= '0' && s[n] <= '9') {
+    any = true;
+    if (digits < 9) { mant = mant * 10 + (uint32_t)(s[n] - '0'); if (mant) ++digits; } else ++exp10;
+    ++n;
+  }
+  if (s[n] == '.') {
+    ++n;
+    while (s[n] >= '0' && s[n] <= '9') {
+      any = true;
+      if (digits < 9) { mant = mant * 10 + (uint32_t)(s[n] - '0'); if (mant) ++digits; --exp10; }
+      ++n;
+    }
+  }
+  if (!any) return false;
+  if (s[n] == 'e' || s[n] == 'E') {
+    ++n;
+    bool eneg = false;
+    if (s[n] == '+' || s[n] == '-') eneg = s[n++] == '-';
+    if (!(s[n] >= '0' && s[n] <= '9')) return false;
+    int e = 0;
+    while (s[n] >= '0' && s[n] <= '9') { if (e < 1000) e = e * 10 + (s[n] - '0'); ++n; }
+    exp10 += eneg ? -e : e;
+  }
+  if (s[n] != 0 || n > 24) return false;
+  if (mant == 0) { *out = 0.0f; return true; }
+  if (exp10 > 38 + 9 || exp10 < -45 - 9) return false;
+  double v = (double)mant * pow10i(exp10);
+  if (v > 3.4e38) return false;
+  *out = (float)(neg ? -v : v);
+  return true;
+}
+
+float quantize(float v) {
+  char buf[16];
+  format_num(buf, v);
+  float q = 0.0f;
+  parse_num(buf, &q);
+  return q;
+}
+
+}  // namespace bikelab
