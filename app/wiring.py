@@ -52,15 +52,26 @@ def brain_config(p: LabParams, calibration: Calibration) -> BrainConfig:
 
 
 def boot_calibration(plant: SimPlant, p: LabParams) -> Calibration:
-    """What the firmware does at boot: measure the gyro's bias while the bike is held still.
+    """What the firmware has at boot.
 
-    The accelerometer keeps its nominal 256 LSB/g (the six-position procedure is a
-    separate, learner-run experiment whose result can be applied).
+    - Accelerometer: the values in EEPROM. With ``estimator.accel_calibration=factory`` they
+      are what the document's six-position procedure measured when the robot was built
+      (run here on the same virtual board); with ``nominal`` there are none, so 256
+      counts/g and zero bias are assumed and the board's bias reads as a lean.
+    - Gyro: its bias measured while the bike is held still for ``gyro_calibration_s``.
     """
-    n = max(1, round(p.estimator.gyro_calibration_s * p.controller.rate_hz))
-    if p.estimator.gyro_calibration_s == 0.0:
-        return Calibration(source="none")
-    return Calibration(gyro_bias=gyro_still(plant.still_gyro_samples(n)), source="boot")
+    from app.experiments import run_calibration
+
+    if p.estimator.accel_calibration == "factory":
+        factory = run_calibration(p, samples_per_position=200,
+                                  seed=int(plant.rng.integers(2**31))).calibration()
+        sens, bias, source = factory.accel_sensitivity, factory.accel_bias, "factory"
+    else:
+        nominal = Calibration()
+        sens, bias, source = nominal.accel_sensitivity, nominal.accel_bias, "nominal"
+    n = round(p.estimator.gyro_calibration_s * p.controller.rate_hz)
+    gyro = gyro_still(plant.still_gyro_samples(n)) if n > 0 else (0.0, 0.0, 0.0)
+    return Calibration(sens, bias, gyro, source=source)
 
 
 @dataclass(slots=True)

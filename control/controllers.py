@@ -103,7 +103,9 @@ class PidLean:
 
     def update(self, est: Estimate, dt: float) -> BridgeCommand:
         # D on the gyro's rate, not on the differenced estimate (see control/pid.py).
-        tau = self.pid.update(est.lean_rad, dt, est.lean_rate_rad_s) + self.kw * est.wheel_speed_rad_s
+        # The wheel-speed term joins before the clamp, so saturation sees the whole demand.
+        tau = self.pid.update(est.lean_rad, dt, est.lean_rate_rad_s,
+                              feedforward=self.kw * est.wheel_speed_rad_s)
         self.torque_nm = tau
         return self.driver.command(tau, est.wheel_speed_rad_s)
 

@@ -42,7 +42,12 @@ class TorqueDriver:
         m = self.motor
         lim = self.torque_limit_nm
         torque = lim if torque_nm > lim else -lim if torque_nm < -lim else torque_nm
-        volts = torque * m.resistance_ohm / m.k_t_nm_a + m.k_e_v_s_rad * wheel_speed_rad_s
+        if torque_nm >= lim or torque_nm <= -lim:
+            # Saturated: full duty in the torque's direction; the drive's current limit
+            # holds the current at its ceiling whatever the wheel's back-EMF is.
+            volts = m.supply_v if torque_nm > 0 else -m.supply_v
+        else:
+            volts = torque * m.resistance_ohm / m.k_t_nm_a + m.k_e_v_s_rad * wheel_speed_rad_s
         duty = min(abs(volts) / m.supply_v, self.max_duty) if m.supply_v > 0 else 0.0
         self.duty = duty if volts >= 0 else -duty
         pwm = round(duty * PWM_MAX)

@@ -53,12 +53,22 @@ class EstimatorParams(Section):
         "Ignore the accelerometer when its magnitude is further than this from 1 g.")
     wheel_speed_alpha: float = P(
         0.3, 0.01, 1.0, 0.01, "", "Low-pass on the wheel speed counted from the encoder.")
+    accel_calibration: Literal["factory", "nominal"] = Field(
+        "factory",
+        description="factory: the six-position values the maker stored in EEPROM; "
+        "nominal: assume 256 counts/g and no bias.",
+    )
     gyro_calibration_s: float = P(
         2.0, 0.0, 10.0, 0.5, "s", "Time held still at boot to measure the gyro's bias.")
 
 
 class ControllerParams(Section):
-    """The balance law. Torques are the motor's torque on the wheel, positive with lean."""
+    """The balance law. Torques are the motor's torque on the wheel, positive with lean.
+
+    The default PID-plus-wheel gains are the LQR design for the default robot (Bryson
+    weights 3°, 0.5 rad/s, 100 rad/s, 0.1 N·m), rounded: closed-loop poles near −31, −10
+    and −1 rad/s.
+    """
 
     kind: ControllerKind = Field(
         "pid_wheel",
@@ -71,16 +81,16 @@ class ControllerParams(Section):
         json_schema_extra={"unit": "Hz", "step": 10},
     )
     kp_nm_rad: float = P(
-        1.6, 0.0, 10.0, 0.01, "N·m/rad",
+        2.96, 0.0, 10.0, 0.01, "N·m/rad",
         "Torque per radian of lean. Below m·g·l nothing can balance.")
     ki_nm_rad_s: float = P(
         0.0, 0.0, 20.0, 0.01, "N·m/(rad·s)", "Torque per radian-second of accumulated lean.")
     kd_nm_s_rad: float = P(
-        0.16, 0.0, 1.0, 0.001, "N·m·s/rad", "Torque per rad/s of lean rate: damps the swing.")
+        0.31, 0.0, 1.0, 0.001, "N·m·s/rad", "Torque per rad/s of lean rate: damps the swing.")
     d_filter_hz: float = P(
         40.0, 1.0, 500.0, 1.0, "Hz", "Cut-off of the low-pass on the derivative term.")
     kw_nm_s_rad: float = P(
-        0.0016, -0.05, 0.05, 0.0001, "N·m·s/rad",
+        0.001, -0.05, 0.05, 0.0001, "N·m·s/rad",
         "Torque per rad/s of wheel speed. Positive: lean to let gravity slow the wheel.")
     integral_limit_nm: float = P(
         0.05, 0.0, 1.0, 0.005, "N·m", "Anti-windup: the most torque the integral may hold.")

@@ -47,7 +47,9 @@ class Pid:
         self.p_term = self.i_term = self.d_term = 0.0
         self._last_out = 0.0
 
-    def update(self, y: float, dt: float, y_rate: float | None = None) -> float:
+    def update(self, y: float, dt: float, y_rate: float | None = None,
+               feedforward: float = 0.0) -> float:
+        """Output for measurement ``y``; ``feedforward`` is added before the output clamp."""
         if y_rate is not None:
             raw_rate = y_rate
         elif self._prev is None:
@@ -73,7 +75,7 @@ class Pid:
         self.p_term = self.kp * y
         self.i_term = self.ki * self.integral
         self.d_term = self.kd * self.derivative
-        out = self.p_term + self.i_term + self.d_term
+        out = self.p_term + self.i_term + self.d_term + feedforward
         lim = self.output_limit
         self.saturated = abs(out) >= lim
         out = max(-lim, min(lim, out))

@@ -127,8 +127,13 @@ def test_driver_command_is_valid_and_points_the_way_of_the_voltage(torque, speed
     driver = TorqueDriver(MOTOR, limit)
     cmd = driver.command(torque, speed)
     assert cmd.pwm <= round(PWM_MAX * limit / 100) + 1
-    clamped = max(-0.107, min(0.107, torque))
-    volts = clamped * MOTOR.resistance_ohm / MOTOR.k_t_nm_a + MOTOR.k_e_v_s_rad * speed
+    lim = MOTOR.k_t_nm_a * MOTOR.current_limit_a
+    if abs(torque) >= lim:
+        # Saturated: full duty the torque's way; the drive's current limit holds 2 A.
+        assert cmd.mode == ("forward" if torque > 0 else "reverse")
+        assert cmd.pwm == round(PWM_MAX * limit / 100)
+        return
+    volts = torque * MOTOR.resistance_ohm / MOTOR.k_t_nm_a + MOTOR.k_e_v_s_rad * speed
     if cmd.pwm:
         assert cmd.mode == ("forward" if volts > 0 else "reverse")
 
