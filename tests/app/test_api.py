@@ -73,7 +73,7 @@ def test_patch_refuses_bad_bodies_with_422_naming_the_field_and_changes_nothing(
 def test_patch_refuses_nan_and_infinity(api):
     before = api.get("/api/params").json()
     for literal in ("NaN", "Infinity", "-Infinity"):
-        raw = '{"controller": {"kp_nm_rad": %s}}' % literal
+        raw = '{"controller": {"kp_nm_rad": ' + literal + '}}'
         r = api.patch("/api/params", content=raw, headers={"content-type": "application/json"})
         assert r.status_code == 422, literal
         assert r.json()["detail"][0]["field"] == "controller.kp_nm_rad"
