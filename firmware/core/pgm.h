@@ -5,6 +5,7 @@
 #else
 #include <string.h>
 #define PROGMEM
+#define PSTR(s) (s)
 #define memcpy_P memcpy
 #define strlen_P strlen
 #define strcmp_P strcmp

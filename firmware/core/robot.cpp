@@ -61,6 +61,14 @@ void Robot::add_int(int32_t v) {
   add(buf);
 }
 
+void Robot::nak_P(uint16_t seq, const char* text_P) {
+  ++counters.nak;
+  begin_line("NAK", seq);
+  add(" ");
+  add_P(text_P);
+  end_line();
+}
+
 void Robot::end_line() {
   static const char hex[] = "0123456789ABCDEF";
   uint16_t crc = crc16(tx_, tx_len_);
@@ -158,11 +166,11 @@ void Robot::nak_param(uint16_t seq, uint8_t i, const char* reason, const char* l
 }
 
 void Robot::cmd_set(uint16_t seq, char** args, uint8_t nargs) {
-  if (nargs != 2) { ++counters.nak; begin_line("NAK", seq); add(" SET args"); end_line(); return; }
+  if (nargs != 2) { nak_P(seq, PSTR("SET args")); return; }
   int found = find_param(args[0]);
   if (found < 0) {
     ++counters.nak;
-    begin_line("NAK", seq); add(" "); add(args[0]); add(" unknown"); end_line();
+    begin_line("NAK", seq); add(" "); add(args[0]); add_P(PSTR(" unknown")); end_line();
     return;
   }
   uint8_t i = (uint8_t)found;
@@ -266,11 +274,11 @@ void Robot::gyro_bias_from_sum(const int32_t sum[3], uint16_t n) {
 
 void Robot::send_ready(uint16_t seq) {
   begin_line("READY", seq);
-  add(" fw="); add(kFirmwareVersion);
+  add_P(PSTR(" fw=")); add(kFirmwareVersion);
   add(" schema=" BIKELAB_SCHEMA_ID);
-  add(" boot="); add_int(boot_id);
-  add(" rate="); add_int(BIKELAB_RATE_HZ);
-  add(" n="); add_int(BIKELAB_N_PARAMS);
+  add_P(PSTR(" boot=")); add_int(boot_id);
+  add_P(PSTR(" rate=")); add_int(BIKELAB_RATE_HZ);
+  add_P(PSTR(" n=")); add_int(BIKELAB_N_PARAMS);
   end_line();
 }
 
@@ -353,69 +361,67 @@ void Robot::handle(uint16_t seq, char* verb, char** args, uint8_t nargs, uint32_
     if (i >= 0) { send_param("VAL", seq, (uint8_t)i); return; }
     ++counters.nak;
     begin_line("NAK", seq);
-    if (i == -2) add(" GET args"); else { add(" "); add(args[0]); add(" unknown"); }
+    if (i == -2) add_P(PSTR(" GET args")); else { add(" "); add(args[0]); add_P(PSTR(" unknown")); }
     end_line();
     return;
   }
   if (is(verb, "SET")) { cmd_set(seq, args, nargs); return; }
   if (is(verb, "LIST")) {
     for (uint8_t i = 0; i < BIKELAB_N_PARAMS; ++i) send_param("PAR", seq, i);
-    begin_line("END", seq); add(" LIST "); add_int(BIKELAB_N_PARAMS); end_line();
+    begin_line("END", seq); add_P(PSTR(" LIST ")); add_int(BIKELAB_N_PARAMS); end_line();
     return;
   }
   if (is(verb, "SAVE")) {
     save();
-    begin_line("ACK", seq); add(" SAVE "); add_int(BIKELAB_N_PARAMS); end_line();
+    begin_line("ACK", seq); add_P(PSTR(" SAVE ")); add_int(BIKELAB_N_PARAMS); end_line();
     return;
   }
   if (is(verb, "STOP")) {  // always accepted
     mode = MODE_STOP;
-    begin_line("ACK", seq); add(" STOP"); end_line();
+    begin_line("ACK", seq); add_P(PSTR(" STOP")); end_line();
     return;
   }
   if (is(verb, "MODE")) {
     int m = -1;
     for (uint8_t k = 0; k < 3 && nargs == 1; ++k) if (is(args[0], kModes[k])) m = k;
     if (m < 0) {
-      ++counters.nak;
-      begin_line("NAK", seq); add(" MODE choice stop pass stop|tune|pass"); end_line();
+      nak_P(seq, PSTR("MODE choice stop pass stop|tune|pass"));
       return;
     }
     if (m == MODE_PASS) { last_host_ms_ = now_ms; wdt_tripped_ = false; pass_cmd_ = brain.stop_command(); }
     if (m == MODE_TUNE && mode != MODE_TUNE) brain.reset();
     mode = (Mode)m;
-    begin_line("ACK", seq); add(" MODE "); add(kModes[m]); end_line();
+    begin_line("ACK", seq); add_P(PSTR(" MODE ")); add(kModes[m]); end_line();
     return;
   }
   if (is(verb, "HB")) {
     last_host_ms_ = now_ms;
     begin_line("ACK", seq);
-    add(" HB boot="); add_int(boot_id);
-    add(" up="); add_int((int32_t)now_ms);
-    add(" mode="); add(kModes[mode]);
+    add_P(PSTR(" HB boot=")); add_int(boot_id);
+    add_P(PSTR(" up=")); add_int((int32_t)now_ms);
+    add_P(PSTR(" mode=")); add(kModes[mode]);
     end_line();
     return;
   }
   if (is(verb, "TEL")) {
     float rate;
     if (nargs != 1 || !parse_num(args[0], &rate) || rate < 0 || rate > kTelMaxHz) {
-      ++counters.nak;
-      begin_line("NAK", seq); add(" TEL range 0 100 Hz"); end_line();
+      nak_P(seq, PSTR("TEL range 0 100 Hz"));
       return;
     }
     tel_every_ = rate == 0 ? 0 : (uint8_t)lroundf((float)BIKELAB_RATE_HZ / rate);
     if (rate != 0 && tel_every_ == 0) tel_every_ = 1;
-    begin_line("ACK", seq); add(" TEL ");
+    begin_line("ACK", seq); add_P(PSTR(" TEL "));
     add_num(tel_every_ ? (float)BIKELAB_RATE_HZ / (float)tel_every_ : 0.0f);
     end_line();
     return;
   }
   if (is(verb, "STAT")) {
     begin_line("STAT", seq);
-    add(" rx="); add_int(counters.rx); add(" crc="); add_int(counters.crc);
-    add(" long="); add_int(counters.lng); add(" bad="); add_int(counters.bad);
-    add(" nak="); add_int(counters.nak); add(" wdt="); add_int(counters.wdt);
-    add(" cut="); add_int(counters.cut); add(" txdrop=0");
+    add_P(PSTR(" rx=")); add_int(counters.rx); add_P(PSTR(" crc=")); add_int(counters.crc);
+    add_P(PSTR(" long=")); add_int(counters.lng); add_P(PSTR(" bad=")); add_int(counters.bad);
+    add_P(PSTR(" nak=")); add_int(counters.nak); add_P(PSTR(" wdt=")); add_int(counters.wdt);
+    add_P(PSTR(" cut=")); add_int(counters.cut); add_P(PSTR(" txdrop=0"));
     end_line();
     return;
   }
@@ -423,11 +429,11 @@ void Robot::handle(uint16_t seq, char* verb, char** args, uint8_t nargs, uint32_
     float f[3];
     bool ok = nargs == 3;
     for (uint8_t k = 0; ok && k < 3; ++k) ok = parse_num(args[k], &f[k]) && f[k] == floorf(f[k]);
-    if (!ok) { ++counters.nak; begin_line("NAK", seq); add(" C args"); end_line(); return; }
+    if (!ok) { nak_P(seq, PSTR("C args")); return; }
     if ((f[0] != 0 && f[0] != 1) || (f[1] != 0 && f[1] != 1) || f[2] < 0 || f[2] > 255) {
-      ++counters.nak; begin_line("NAK", seq); add(" C range 0 255 PWM"); end_line(); return;
+      nak_P(seq, PSTR("C range 0 255 PWM")); return;
     }
-    if (mode != MODE_PASS) { ++counters.nak; begin_line("NAK", seq); add(" C mode"); end_line(); return; }
+    if (mode != MODE_PASS) { nak_P(seq, PSTR("C mode")); return; }
     uint8_t pwm = (uint8_t)f[2], mp = brain.max_pwm();
     pass_cmd_ = BridgeCommand{(uint8_t)f[0], (uint8_t)f[1], pwm > mp ? mp : pwm};  // output clamp
     last_host_ms_ = now_ms;
@@ -436,7 +442,7 @@ void Robot::handle(uint16_t seq, char* verb, char** args, uint8_t nargs, uint32_
   }
   if (is(verb, "CAL")) {
     if (nargs == 1 && is(args[0], "SHOW")) {
-      begin_line("ACK", seq); add(" CAL SHOW");
+      begin_line("ACK", seq); add_P(PSTR(" CAL SHOW"));
       for (uint8_t k = 0; k < 3; ++k) { add(" "); add_num(brain.cal.accel_sensitivity[k]); }
       for (uint8_t k = 0; k < 3; ++k) { add(" "); add_num(brain.cal.accel_bias[k]); }
       for (uint8_t k = 0; k < 3; ++k) { add(" "); add_num(brain.cal.gyro_bias[k]); }
@@ -444,22 +450,22 @@ void Robot::handle(uint16_t seq, char* verb, char** args, uint8_t nargs, uint32_
       return;
     }
     if (mode != MODE_STOP || cal_kind_) {
-      ++counters.nak; begin_line("NAK", seq); add(cal_kind_ ? " CAL busy" : " CAL mode"); end_line();
+      nak_P(seq, cal_kind_ ? PSTR("CAL busy") : PSTR("CAL mode"));
       return;
     }
     if (nargs == 1 && is(args[0], "GYRO")) {
       cal_kind_ = 1;
       cal_n_ = cal_left_ = gyro_calibration_samples();
     } else if (nargs == 2 && is(args[0], "ACC") && is(args[1], "DONE")) {
-      if (acc_have_ != 0x3F) { ++counters.nak; begin_line("NAK", seq); add(" CAL missing"); end_line(); return; }
+      if (acc_have_ != 0x3F) { nak_P(seq, PSTR("CAL missing")); return; }
       float sens[3], bias[3];
       for (uint8_t k = 0; k < 3; ++k) {
         float hi = acc_pos_[2 * k][k], lo = acc_pos_[2 * k + 1][k];
-        if (!(hi > lo)) { ++counters.nak; begin_line("NAK", seq); add(" CAL value"); end_line(); return; }
+        if (!(hi > lo)) { nak_P(seq, PSTR("CAL value")); return; }
         sens[k] = (hi - lo) / 2.0f;  // the document's Sensitivity = (max - min) / 2
         bias[k] = (hi + lo) / 2.0f;  // and Bias = (max + min) / 2
       }
-      begin_line("ACK", seq); add(" CAL ACC");
+      begin_line("ACK", seq); add_P(PSTR(" CAL ACC"));
       for (uint8_t k = 0; k < 3; ++k) {
         brain.cal.accel_sensitivity[k] = sens[k];
         brain.cal.accel_bias[k] = bias[k];
@@ -472,12 +478,12 @@ void Robot::handle(uint16_t seq, char* verb, char** args, uint8_t nargs, uint32_
     } else if (nargs == 2 && is(args[0], "ACC")) {
       int pos = -1;
       for (uint8_t k = 0; k < 6; ++k) if (is(args[1], kPositions[k])) pos = k;
-      if (pos < 0) { ++counters.nak; begin_line("NAK", seq); add(" CAL args"); end_line(); return; }
+      if (pos < 0) { nak_P(seq, PSTR("CAL args")); return; }
       cal_kind_ = 2;
       cal_pos_ = (uint8_t)pos;
       cal_n_ = cal_left_ = kAccelCalSamples;
     } else {
-      ++counters.nak; begin_line("NAK", seq); add(" CAL args"); end_line();
+      nak_P(seq, PSTR("CAL args"));
       return;
     }
     cal_seq_ = seq;
@@ -485,7 +491,7 @@ void Robot::handle(uint16_t seq, char* verb, char** args, uint8_t nargs, uint32_
     return;  // answered when the samples are in (see tick)
   }
   ++counters.nak;
-  begin_line("NAK", seq); add(" "); add(verb); add(" verb"); end_line();
+  begin_line("NAK", seq); add(" "); add(verb); add_P(PSTR(" verb")); end_line();
 }
 
 // --- the loop ---------------------------------------------------------------------------
@@ -499,10 +505,10 @@ BridgeCommand Robot::tick(const RawSample& s, uint32_t now_ms) {
       begin_line("ACK", cal_seq_);
       if (cal_kind_ == 1) {
         gyro_bias_from_sum(cal_sum_, cal_n_);
-        add(" CAL GYRO");
+        add_P(PSTR(" CAL GYRO"));
         for (uint8_t k = 0; k < 3; ++k) { add(" "); add_num(brain.cal.gyro_bias[k]); }
       } else {
-        add(" CAL ACC "); add(kPositions[cal_pos_]);
+        add_P(PSTR(" CAL ACC ")); add(kPositions[cal_pos_]);
         for (uint8_t k = 0; k < 3; ++k) {
           acc_pos_[cal_pos_][k] = (float)cal_sum_[k] / (float)cal_n_;
           add(" "); add_num(acc_pos_[cal_pos_][k]);
@@ -518,16 +524,16 @@ BridgeCommand Robot::tick(const RawSample& s, uint32_t now_ms) {
   bool armed = brain.armed;
   if (was_armed_ && !armed) {
     ++counters.cut;
-    begin_line("EVT", cycle_); add(" CUTOFF"); end_line();
+    begin_line("EVT", cycle_); add_P(PSTR(" CUTOFF")); end_line();
   } else if (armed && !was_armed_) {
-    begin_line("EVT", cycle_); add(" REARM"); end_line();
+    begin_line("EVT", cycle_); add_P(PSTR(" REARM")); end_line();
   }
   was_armed_ = armed;
   if (mode == MODE_PASS && !wdt_tripped_ &&
       (uint32_t)(now_ms - last_host_ms_) > (uint32_t)values[P_FIRMWARE_WATCHDOG_MS]) {
     wdt_tripped_ = true;
     ++counters.wdt;
-    begin_line("EVT", cycle_); add(" WDT"); end_line();
+    begin_line("EVT", cycle_); add_P(PSTR(" WDT")); end_line();
   }
   BridgeCommand cmd;
   if (!armed || mode == MODE_STOP || (mode == MODE_PASS && wdt_tripped_)) cmd = brain.stop_command();

@@ -15,10 +15,12 @@ static const char kFirmwareVersion[] = "0.1.0";
 // What the robot needs from its board: a way to send bytes, and its EEPROM.
 class Io {
  public:
-  virtual ~Io() {}
   virtual void write(const char* data, uint8_t n) = 0;
   virtual void eeprom_read(uint16_t addr, void* dst, uint16_t n) = 0;
   virtual void eeprom_write(uint16_t addr, const void* src, uint16_t n) = 0;
+
+ protected:
+  ~Io() {}  // never deleted through this interface (no heap on the robot)
 };
 
 struct Counters {
@@ -76,6 +78,7 @@ class Robot {
   void add_num(float v);
   void add_int(int32_t v);
   void end_line();
+  void nak_P(uint16_t seq, const char* text_P);  // NAK seq <text>, counted
 
   Io* io_;
   char rx_[kMaxLine];

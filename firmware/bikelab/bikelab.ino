@@ -1,0 +1,149 @@
+// Bike Lab firmware for the design document's robot: Arduino Micro (ATmega32U4), GY-80
+// on I²C (ADXL345 0x53, L3G4200D 0x69, HMC5883L 0x1E), an L298 driving the
+// reaction-wheel motor (channel A) and the drive motor (channel B), and the wheel
+// motor's Hall encoder.
+//
+// The loop runs at 200 Hz: read the IMU and the encoder, let the core decide (tune mode:
+// its own brain; passthrough: the host's command, under the watchdog; stop), write the
+// L298 with direction changes only through zero duty, and answer the host.
+// Everything but the pins and the buses is in ../core (plain C++, tested on the host).
+#include <Arduino.h>
+#include <Wire.h>
+#include <avr/eeprom.h>
+
+#include "brain.h"
+#include "robot.h"
+
+using namespace bikelab;
+
+// Pins. D2/D3 are SDA/SCL on the Micro; D7 and D0 carry interrupts for the encoder.
+static const uint8_t PIN_EN_A = 9;    // L298 ENA: PWM duty of the reaction-wheel motor
+static const uint8_t PIN_IN1 = 4;     // L298 IN1
+static const uint8_t PIN_IN2 = 5;     // L298 IN2
+static const uint8_t PIN_EN_B = 10;   // L298 ENB: the drive motor, held in free-run
+static const uint8_t PIN_IN3 = 11;
+static const uint8_t PIN_IN4 = 12;
+static const uint8_t PIN_ENC_A = 7;   // INT6
+static const uint8_t PIN_ENC_B = 0;   // read in the interrupt for the direction
+
+static const uint8_t ADXL345 = 0x53, L3G4200D = 0x69, HMC5883L = 0x1E;
+static const uint32_t PERIOD_US = 1000000UL / BIKELAB_RATE_HZ;
+
+class BoardIo : public Io {
+ public:
+  void write(const char* data, uint8_t n) override { Serial.write((const uint8_t*)data, n); }
+  void eeprom_read(uint16_t addr, void* dst, uint16_t n) override {
+    eeprom_read_block(dst, (const void*)addr, n);
+  }
+  void eeprom_write(uint16_t addr, const void* src, uint16_t n) override {
+    eeprom_update_block(src, (void*)addr, n);
+  }
+};
+
+static BoardIo io;
+static Robot robot(&io);
+static BridgeCommand pins_now = {0, 0, 0};
+static volatile int32_t encoder_count = 0;
+
+static void on_encoder() {
+  // Quadrature, counting the A edges: B tells the direction.
+  bool a = digitalRead(PIN_ENC_A), b = digitalRead(PIN_ENC_B);
+  encoder_count += (a == b) ? 1 : -1;
+}
+
+static void write_reg(uint8_t dev, uint8_t reg, uint8_t value) {
+  Wire.beginTransmission(dev);
+  Wire.write(reg);
+  Wire.write(value);
+  Wire.endTransmission();
+}
+
+// Six bytes from reg; false if the device did not answer (the reading keeps its last value).
+static bool read6(uint8_t dev, uint8_t reg, uint8_t out[6]) {
+  Wire.beginTransmission(dev);
+  Wire.write(reg);
+  if (Wire.endTransmission(false) != 0) return false;
+  if (Wire.requestFrom(dev, (uint8_t)6) != 6) return false;
+  for (uint8_t i = 0; i < 6; ++i) out[i] = Wire.read();
+  return true;
+}
+
+static void imu_begin() {
+  Wire.begin();
+  Wire.setClock(400000);
+  write_reg(ADXL345, 0x2D, 0x08);  // POWER_CTL: measure
+  write_reg(ADXL345, 0x31, 0x08);  // DATA_FORMAT: full resolution, ±2 g (256 LSB/g)
+  write_reg(ADXL345, 0x2C, 0x0B);  // BW_RATE: 200 Hz
+  write_reg(L3G4200D, 0x20, 0x9F); // CTRL_REG1: 400 Hz, all axes on
+  write_reg(L3G4200D, 0x23, 0x00); // CTRL_REG4: ±250 dps (8.75 mdps/digit)
+  write_reg(HMC5883L, 0x00, 0x18); // CRA: 75 Hz
+  write_reg(HMC5883L, 0x01, 0x20); // CRB: ±1.3 Ga (1090 LSB/gauss)
+  write_reg(HMC5883L, 0x02, 0x00); // continuous measurement
+}
+
+static void read_sample(RawSample& s) {
+  uint8_t b[6];
+  if (read6(ADXL345, 0x32, b))  // little-endian x, y, z
+    for (uint8_t k = 0; k < 3; ++k) s.accel[k] = (int16_t)(b[2 * k] | (b[2 * k + 1] << 8));
+  if (read6(L3G4200D, 0x28 | 0x80, b))  // auto-increment, little-endian x, y, z
+    for (uint8_t k = 0; k < 3; ++k) s.gyro[k] = (int16_t)(b[2 * k] | (b[2 * k + 1] << 8));
+  if (read6(HMC5883L, 0x03, b))  // big-endian, register order x, z, y
+    for (uint8_t k = 0; k < 3; ++k) s.mag[k] = (int16_t)((b[2 * k] << 8) | b[2 * k + 1]);
+  noInterrupts();
+  s.encoder = encoder_count;
+  interrupts();
+}
+
+// The document's S1-S4 table through the L298's pins; the duty drops to zero before
+// IN1/IN2 change (bridge_writes orders the writes).
+static void apply(BridgeCommand next) {
+  PinWrite w[4];
+  uint8_t n = bridge_writes(pins_now, next, w);
+  for (uint8_t k = 0; k < n; ++k) {
+    if (w[k].pin == 0) analogWrite(PIN_EN_A, w[k].value);
+    else digitalWrite(w[k].pin == 1 ? PIN_IN1 : PIN_IN2, w[k].value ? HIGH : LOW);
+  }
+  pins_now = next;
+}
+
+void setup() {
+  pinMode(PIN_EN_A, OUTPUT);
+  pinMode(PIN_IN1, OUTPUT);
+  pinMode(PIN_IN2, OUTPUT);
+  pinMode(PIN_EN_B, OUTPUT);
+  pinMode(PIN_IN3, OUTPUT);
+  pinMode(PIN_IN4, OUTPUT);
+  analogWrite(PIN_EN_A, 0);
+  digitalWrite(PIN_EN_B, LOW);  // drive motor: free-run
+  pinMode(PIN_ENC_A, INPUT_PULLUP);
+  pinMode(PIN_ENC_B, INPUT_PULLUP);
+  attachInterrupt(digitalPinToInterrupt(PIN_ENC_A), on_encoder, CHANGE);
+  Serial.begin(115200);
+  imu_begin();
+  robot.begin();
+
+  // Gyro bias at boot, with the robot held still (estimator.gyro_calibration_s).
+  int32_t sum[3] = {0, 0, 0};
+  uint16_t n = robot.gyro_calibration_samples();
+  RawSample s = {};
+  uint32_t next = micros();
+  for (uint16_t i = 0; i < n; ++i) {
+    while ((int32_t)(micros() - next) < 0) {}
+    next += PERIOD_US;
+    read_sample(s);
+    for (uint8_t k = 0; k < 3; ++k) sum[k] += s.gyro[k];
+  }
+  robot.gyro_bias_from_sum(sum, n);
+  robot.ready();
+}
+
+void loop() {
+  static uint32_t next = micros();
+  static RawSample s = {};
+  while (Serial.available() > 0) robot.feed((uint8_t)Serial.read(), millis());
+  if ((int32_t)(micros() - next) < 0) return;
+  next += PERIOD_US;
+  if ((int32_t)(micros() - next) > (int32_t)PERIOD_US) next = micros() + PERIOD_US;  // overrun: skip ahead
+  read_sample(s);
+  apply(robot.tick(s, millis()));
+}
