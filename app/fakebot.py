@@ -111,6 +111,10 @@ class Robot:
         self.boot_s = boot_s
         self.counters = Counters()
         self.boot_count = 0
+        # The six-position values the maker measured and stored when the robot was built.
+        self.factory = boot_calibration(self.plant, self.body.model_copy(update={
+            "estimator": self.body.estimator.model_copy(update={
+                "accel_calibration": "factory", "gyro_calibration_s": 0.0})}))
         self.reset(silent=False)
 
     # --- EEPROM -------------------------------------------------------------------------
@@ -153,13 +157,12 @@ class Robot:
         self.pass_cmd = BridgeCommand()
         self.acc_positions: dict[str, tuple[float, float, float]] = {}
         cal = self.eeprom.get("calibration")
-        accel = Calibration()
+        accel = self.factory
         if cal:
             accel = Calibration(tuple(cal["accel_sensitivity"]), tuple(cal["accel_bias"]))
-        lab = self._brain_lab()
-        gyro = boot_calibration(self.plant, lab)
-        self.calibration = Calibration(accel.accel_sensitivity, accel.accel_bias, gyro.gyro_bias)
-        self.brain = Brain(brain_config(lab, self.calibration))
+        gyro = self._measure_gyro()
+        self.calibration = Calibration(accel.accel_sensitivity, accel.accel_bias, gyro)
+        self.brain = Brain(brain_config(self._brain_lab(), self._brain_calibration()))
         self.fallen_since: float | None = None
 
     def _brain_lab(self) -> LabParams:
@@ -167,8 +170,20 @@ class Robot:
         flat = {k: v for k, v in self.values.items() if not k.startswith("firmware.")}
         return apply_patch(self.body, unflatten(flat))
 
+    def _measure_gyro(self) -> tuple[float, float, float]:
+        """The gyro's bias, averaged while the bike is held still (as at boot)."""
+        n = round(self.values["estimator.gyro_calibration_s"] * FIRMWARE_RATE_HZ)
+        return gyro_mean(self.plant, n if n > 0 else FIRMWARE_RATE_HZ)
+
+    def _brain_calibration(self) -> Calibration:
+        """nominal: the stored accelerometer values are ignored (256 counts/g, no bias)."""
+        cal = self.calibration
+        if self.values["estimator.accel_calibration"] == "nominal":
+            return Calibration(gyro_bias=cal.gyro_bias)
+        return cal
+
     def _reconfigure(self) -> None:
-        self.brain.configure(brain_config(self._brain_lab(), self.calibration))
+        self.brain.configure(brain_config(self._brain_lab(), self._brain_calibration()))
 
     @property
     def stop_command(self) -> BridgeCommand:
@@ -328,10 +343,8 @@ class Robot:
             return [self._nak(s, "CAL", "mode")]
         cal = self.calibration
         if a == ("GYRO",):
-            lab = self._brain_lab()
-            gyro = boot_calibration(self.plant, lab) if lab.estimator.gyro_calibration_s > 0 \
-                else Calibration(gyro_bias=gyro_mean(self.plant, 400))
-            self.calibration = Calibration(cal.accel_sensitivity, cal.accel_bias, gyro.gyro_bias)
+            gyro = self._measure_gyro()
+            self.calibration = Calibration(cal.accel_sensitivity, cal.accel_bias, gyro)
             self._reconfigure()
             return [proto.encode("ACK", s, "CAL", "GYRO", *self.calibration.gyro_bias)]
         if len(a) == 2 and a[0] == "ACC" and a[1] in POSITIONS:

@@ -51,6 +51,7 @@ ROBOT_FIELD_NAMES: tuple[str, ...] = (
     "estimator.complementary_alpha",
     "estimator.accel_trust_window_g",
     "estimator.wheel_speed_alpha",
+    "estimator.accel_calibration",
     "estimator.gyro_calibration_s",
     "controller.kind",
     "controller.kp_nm_rad",

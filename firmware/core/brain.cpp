@@ -27,10 +27,10 @@ void Pid::reset() {
   has_prev = saturated = false;
 }
 
-float Pid::update(float y, float dt, const float* v, float lim) {
+float Pid::update(float y, float y_rate, float feedforward, float dt, const float* v, float lim) {
   float kp = v[P_CONTROLLER_KP_NM_RAD], ki = v[P_CONTROLLER_KI_NM_RAD_S];
   float kd = v[P_CONTROLLER_KD_NM_S_RAD];
-  float raw_rate = has_prev ? (y - prev) / dt : 0.0f;
+  float raw_rate = y_rate;
   prev = y;
   has_prev = true;
   float tau = 1.0f / (2.0f * kPi * v[P_CONTROLLER_D_FILTER_HZ]);
@@ -46,7 +46,7 @@ float Pid::update(float y, float dt, const float* v, float lim) {
   } else {
     integral = 0.0f;
   }
-  float out = kp * y + ki * integral + kd * derivative;
+  float out = kp * y + ki * integral + kd * derivative + feedforward;
   saturated = fabsf(out) >= lim;
   if (out > lim) out = lim;
   if (out < -lim) out = -lim;
@@ -123,9 +123,13 @@ BridgeCommand Brain::drive(float torque, float wheel_speed) {
   float supply = v_[P_MOTOR_BATTERY_V] - v_[P_MOTOR_L298_DROP_V];
   if (supply < 0.0f) supply = 0.0f;
   float lim = kt * v_[P_MOTOR_CURRENT_LIMIT_A];
-  if (torque > lim) torque = lim;
-  if (torque < -lim) torque = -lim;
-  float volts = torque * r / kt + ke * wheel_speed;
+  float volts;
+  if (torque >= lim || torque <= -lim) {
+    // Saturated: full duty in the torque's direction (the current limit holds the rest).
+    volts = torque > 0.0f ? supply : -supply;
+  } else {
+    volts = torque * r / kt + ke * wheel_speed;
+  }
   float max_duty = v_[P_CONTROLLER_OUTPUT_LIMIT_PCT] / 100.0f;
   float duty = supply > 0.0f ? fabsf(volts) / supply : 0.0f;
   if (duty > max_duty) duty = max_duty;
@@ -136,8 +140,12 @@ BridgeCommand Brain::drive(float torque, float wheel_speed) {
 
 BridgeCommand Brain::update(const RawSample& s, float dt) {
   float gyro[3];
+  bool nominal = (uint8_t)v_[P_ESTIMATOR_ACCEL_CALIBRATION] == ESTIMATOR_ACCEL_CALIBRATION_NOMINAL;
   for (uint8_t i = 0; i < 3; ++i) {
-    accel_g[i] = ((float)s.accel[i] - cal.accel_bias[i]) / cal.accel_sensitivity[i];
+    // factory: the six-position values in EEPROM; nominal: 256 counts/g, no bias.
+    float sens = nominal ? kAccelLsbPerG : cal.accel_sensitivity[i];
+    float bias = nominal ? 0.0f : cal.accel_bias[i];
+    accel_g[i] = ((float)s.accel[i] - bias) / sens;
     gyro[i] = ((float)s.gyro[i] - cal.gyro_bias[i]) * kGyroRadPerDigit;
   }
   lean_rad = estimate(accel_g, gyro, dt);
@@ -176,8 +184,8 @@ BridgeCommand Brain::update(const RawSample& s, float dt) {
     else command = deg > 0.0f ? BridgeCommand{1, 0, pwm} : BridgeCommand{0, 1, pwm};
   } else {
     float lim = v_[P_MOTOR_K_T_NM_A] * v_[P_MOTOR_CURRENT_LIMIT_A];
-    float tau = pid_.update(lean_rad, dt, v_, lim);
-    if (kind == CONTROLLER_KIND_PID_WHEEL) tau += v_[P_CONTROLLER_KW_NM_S_RAD] * wheel_speed_rad_s;
+    float ff = kind == CONTROLLER_KIND_PID_WHEEL ? v_[P_CONTROLLER_KW_NM_S_RAD] * wheel_speed_rad_s : 0.0f;
+    float tau = pid_.update(lean_rad, lean_rate_rad_s, ff, dt, v_, lim);
     torque_nm = tau;
     command = drive(tau, wheel_speed_rad_s);
   }

@@ -44,8 +44,9 @@ struct Pid {
   float integral, derivative, prev, last_out;
   bool has_prev, saturated;
   void reset();
-  // kp, ki, kd, d_filter_hz, integral_limit, output_limit
-  float update(float y, float dt, const float* values, float output_limit);
+  // D on the measured rate y_rate (the gyro), low-passed; feedforward joins before the clamp.
+  float update(float y, float y_rate, float feedforward, float dt, const float* values,
+               float output_limit);
 };
 
 struct TiltCutoff {

@@ -4,8 +4,8 @@
 #include <stdint.h>
 #include "pgm.h"
 
-#define BIKELAB_SCHEMA_ID "ffdbd215"
-#define BIKELAB_N_PARAMS 27
+#define BIKELAB_SCHEMA_ID "494d75ac"
+#define BIKELAB_N_PARAMS 28
 #define BIKELAB_RATE_HZ 200
 
 enum ParamKind : uint8_t { KIND_FLOAT = 0, KIND_INT = 1, KIND_CHOICE = 2 };
@@ -17,32 +17,34 @@ enum ParamIndex : uint8_t {
   P_ESTIMATOR_COMPLEMENTARY_ALPHA = 2,
   P_ESTIMATOR_ACCEL_TRUST_WINDOW_G = 3,
   P_ESTIMATOR_WHEEL_SPEED_ALPHA = 4,
-  P_ESTIMATOR_GYRO_CALIBRATION_S = 5,
-  P_CONTROLLER_KIND = 6,
-  P_CONTROLLER_KP_NM_RAD = 7,
-  P_CONTROLLER_KI_NM_RAD_S = 8,
-  P_CONTROLLER_KD_NM_S_RAD = 9,
-  P_CONTROLLER_D_FILTER_HZ = 10,
-  P_CONTROLLER_KW_NM_S_RAD = 11,
-  P_CONTROLLER_INTEGRAL_LIMIT_NM = 12,
-  P_CONTROLLER_OUTPUT_LIMIT_PCT = 13,
-  P_CONTROLLER_SEED_GAIN_PWM_DEG2 = 14,
-  P_SAFETY_TILT_CUTOFF_DEG = 15,
-  P_SAFETY_REARM_DEG = 16,
-  P_SAFETY_REARM_HOLD_S = 17,
-  P_MOTOR_K_T_NM_A = 18,
-  P_MOTOR_K_E_V_S_RAD = 19,
-  P_MOTOR_RESISTANCE_OHM = 20,
-  P_MOTOR_BATTERY_V = 21,
-  P_MOTOR_L298_DROP_V = 22,
-  P_MOTOR_CURRENT_LIMIT_A = 23,
-  P_SENSORS_ENCODER_COUNTS_PER_REV = 24,
-  P_FIRMWARE_STOP_MODE = 25,
-  P_FIRMWARE_WATCHDOG_MS = 26,
+  P_ESTIMATOR_ACCEL_CALIBRATION = 5,
+  P_ESTIMATOR_GYRO_CALIBRATION_S = 6,
+  P_CONTROLLER_KIND = 7,
+  P_CONTROLLER_KP_NM_RAD = 8,
+  P_CONTROLLER_KI_NM_RAD_S = 9,
+  P_CONTROLLER_KD_NM_S_RAD = 10,
+  P_CONTROLLER_D_FILTER_HZ = 11,
+  P_CONTROLLER_KW_NM_S_RAD = 12,
+  P_CONTROLLER_INTEGRAL_LIMIT_NM = 13,
+  P_CONTROLLER_OUTPUT_LIMIT_PCT = 14,
+  P_CONTROLLER_SEED_GAIN_PWM_DEG2 = 15,
+  P_SAFETY_TILT_CUTOFF_DEG = 16,
+  P_SAFETY_REARM_DEG = 17,
+  P_SAFETY_REARM_HOLD_S = 18,
+  P_MOTOR_K_T_NM_A = 19,
+  P_MOTOR_K_E_V_S_RAD = 20,
+  P_MOTOR_RESISTANCE_OHM = 21,
+  P_MOTOR_BATTERY_V = 22,
+  P_MOTOR_L298_DROP_V = 23,
+  P_MOTOR_CURRENT_LIMIT_A = 24,
+  P_SENSORS_ENCODER_COUNTS_PER_REV = 25,
+  P_FIRMWARE_STOP_MODE = 26,
+  P_FIRMWARE_WATCHDOG_MS = 27,
 };
 
 // Choice values, as indices into the choice list.
 enum : uint8_t { ESTIMATOR_KIND_GRAVITY = 0, ESTIMATOR_KIND_GYRO = 1, ESTIMATOR_KIND_COMPLEMENTARY = 2 };
+enum : uint8_t { ESTIMATOR_ACCEL_CALIBRATION_FACTORY = 0, ESTIMATOR_ACCEL_CALIBRATION_NOMINAL = 1 };
 enum : uint8_t { CONTROLLER_KIND_OFF = 0, CONTROLLER_KIND_SEED = 1, CONTROLLER_KIND_PID = 2, CONTROLLER_KIND_PID_WHEEL = 3 };
 enum : uint8_t { FIRMWARE_STOP_MODE_COAST = 0, FIRMWARE_STOP_MODE_BRAKE = 1 };
 
@@ -56,50 +58,52 @@ static const char PARAM_NAME_3[] PROGMEM = "estimator.accel_trust_window_g";
 static const char PARAM_UNIT_3[] PROGMEM = "g";
 static const char PARAM_NAME_4[] PROGMEM = "estimator.wheel_speed_alpha";
 static const char PARAM_UNIT_4[] PROGMEM = "-";
-static const char PARAM_NAME_5[] PROGMEM = "estimator.gyro_calibration_s";
-static const char PARAM_UNIT_5[] PROGMEM = "s";
-static const char PARAM_NAME_6[] PROGMEM = "controller.kind";
-static const char PARAM_UNIT_6[] PROGMEM = "off|seed|pid|pid_wheel";
-static const char PARAM_NAME_7[] PROGMEM = "controller.kp_nm_rad";
-static const char PARAM_UNIT_7[] PROGMEM = "N·m/rad";
-static const char PARAM_NAME_8[] PROGMEM = "controller.ki_nm_rad_s";
-static const char PARAM_UNIT_8[] PROGMEM = "N·m/(rad·s)";
-static const char PARAM_NAME_9[] PROGMEM = "controller.kd_nm_s_rad";
-static const char PARAM_UNIT_9[] PROGMEM = "N·m·s/rad";
-static const char PARAM_NAME_10[] PROGMEM = "controller.d_filter_hz";
-static const char PARAM_UNIT_10[] PROGMEM = "Hz";
-static const char PARAM_NAME_11[] PROGMEM = "controller.kw_nm_s_rad";
-static const char PARAM_UNIT_11[] PROGMEM = "N·m·s/rad";
-static const char PARAM_NAME_12[] PROGMEM = "controller.integral_limit_nm";
-static const char PARAM_UNIT_12[] PROGMEM = "N·m";
-static const char PARAM_NAME_13[] PROGMEM = "controller.output_limit_pct";
-static const char PARAM_UNIT_13[] PROGMEM = "%";
-static const char PARAM_NAME_14[] PROGMEM = "controller.seed_gain_pwm_deg2";
-static const char PARAM_UNIT_14[] PROGMEM = "PWM/deg²";
-static const char PARAM_NAME_15[] PROGMEM = "safety.tilt_cutoff_deg";
-static const char PARAM_UNIT_15[] PROGMEM = "deg";
-static const char PARAM_NAME_16[] PROGMEM = "safety.rearm_deg";
+static const char PARAM_NAME_5[] PROGMEM = "estimator.accel_calibration";
+static const char PARAM_UNIT_5[] PROGMEM = "factory|nominal";
+static const char PARAM_NAME_6[] PROGMEM = "estimator.gyro_calibration_s";
+static const char PARAM_UNIT_6[] PROGMEM = "s";
+static const char PARAM_NAME_7[] PROGMEM = "controller.kind";
+static const char PARAM_UNIT_7[] PROGMEM = "off|seed|pid|pid_wheel";
+static const char PARAM_NAME_8[] PROGMEM = "controller.kp_nm_rad";
+static const char PARAM_UNIT_8[] PROGMEM = "N·m/rad";
+static const char PARAM_NAME_9[] PROGMEM = "controller.ki_nm_rad_s";
+static const char PARAM_UNIT_9[] PROGMEM = "N·m/(rad·s)";
+static const char PARAM_NAME_10[] PROGMEM = "controller.kd_nm_s_rad";
+static const char PARAM_UNIT_10[] PROGMEM = "N·m·s/rad";
+static const char PARAM_NAME_11[] PROGMEM = "controller.d_filter_hz";
+static const char PARAM_UNIT_11[] PROGMEM = "Hz";
+static const char PARAM_NAME_12[] PROGMEM = "controller.kw_nm_s_rad";
+static const char PARAM_UNIT_12[] PROGMEM = "N·m·s/rad";
+static const char PARAM_NAME_13[] PROGMEM = "controller.integral_limit_nm";
+static const char PARAM_UNIT_13[] PROGMEM = "N·m";
+static const char PARAM_NAME_14[] PROGMEM = "controller.output_limit_pct";
+static const char PARAM_UNIT_14[] PROGMEM = "%";
+static const char PARAM_NAME_15[] PROGMEM = "controller.seed_gain_pwm_deg2";
+static const char PARAM_UNIT_15[] PROGMEM = "PWM/deg²";
+static const char PARAM_NAME_16[] PROGMEM = "safety.tilt_cutoff_deg";
 static const char PARAM_UNIT_16[] PROGMEM = "deg";
-static const char PARAM_NAME_17[] PROGMEM = "safety.rearm_hold_s";
-static const char PARAM_UNIT_17[] PROGMEM = "s";
-static const char PARAM_NAME_18[] PROGMEM = "motor.k_t_nm_a";
-static const char PARAM_UNIT_18[] PROGMEM = "N·m/A";
-static const char PARAM_NAME_19[] PROGMEM = "motor.k_e_v_s_rad";
-static const char PARAM_UNIT_19[] PROGMEM = "V·s/rad";
-static const char PARAM_NAME_20[] PROGMEM = "motor.resistance_ohm";
-static const char PARAM_UNIT_20[] PROGMEM = "Ω";
-static const char PARAM_NAME_21[] PROGMEM = "motor.battery_v";
-static const char PARAM_UNIT_21[] PROGMEM = "V";
-static const char PARAM_NAME_22[] PROGMEM = "motor.l298_drop_v";
+static const char PARAM_NAME_17[] PROGMEM = "safety.rearm_deg";
+static const char PARAM_UNIT_17[] PROGMEM = "deg";
+static const char PARAM_NAME_18[] PROGMEM = "safety.rearm_hold_s";
+static const char PARAM_UNIT_18[] PROGMEM = "s";
+static const char PARAM_NAME_19[] PROGMEM = "motor.k_t_nm_a";
+static const char PARAM_UNIT_19[] PROGMEM = "N·m/A";
+static const char PARAM_NAME_20[] PROGMEM = "motor.k_e_v_s_rad";
+static const char PARAM_UNIT_20[] PROGMEM = "V·s/rad";
+static const char PARAM_NAME_21[] PROGMEM = "motor.resistance_ohm";
+static const char PARAM_UNIT_21[] PROGMEM = "Ω";
+static const char PARAM_NAME_22[] PROGMEM = "motor.battery_v";
 static const char PARAM_UNIT_22[] PROGMEM = "V";
-static const char PARAM_NAME_23[] PROGMEM = "motor.current_limit_a";
-static const char PARAM_UNIT_23[] PROGMEM = "A";
-static const char PARAM_NAME_24[] PROGMEM = "sensors.encoder.counts_per_rev";
-static const char PARAM_UNIT_24[] PROGMEM = "counts/rev";
-static const char PARAM_NAME_25[] PROGMEM = "firmware.stop_mode";
-static const char PARAM_UNIT_25[] PROGMEM = "coast|brake";
-static const char PARAM_NAME_26[] PROGMEM = "firmware.watchdog_ms";
-static const char PARAM_UNIT_26[] PROGMEM = "ms";
+static const char PARAM_NAME_23[] PROGMEM = "motor.l298_drop_v";
+static const char PARAM_UNIT_23[] PROGMEM = "V";
+static const char PARAM_NAME_24[] PROGMEM = "motor.current_limit_a";
+static const char PARAM_UNIT_24[] PROGMEM = "A";
+static const char PARAM_NAME_25[] PROGMEM = "sensors.encoder.counts_per_rev";
+static const char PARAM_UNIT_25[] PROGMEM = "counts/rev";
+static const char PARAM_NAME_26[] PROGMEM = "firmware.stop_mode";
+static const char PARAM_UNIT_26[] PROGMEM = "coast|brake";
+static const char PARAM_NAME_27[] PROGMEM = "firmware.watchdog_ms";
+static const char PARAM_UNIT_27[] PROGMEM = "ms";
 
 // unit: the unit as the wire carries it ('-' for none); for a choice, the choices
 // joined by '|', and lo/hi/def are choice indices.
@@ -118,26 +122,27 @@ static const ParamSpec PARAM_SPECS[BIKELAB_N_PARAMS] PROGMEM = {
   {PARAM_NAME_2, PARAM_UNIT_2, 0.0f, 0.9999f, 0.98f, KIND_FLOAT},  // estimator.complementary_alpha
   {PARAM_NAME_3, PARAM_UNIT_3, 0.0f, 2.0f, 0.2f, KIND_FLOAT},  // estimator.accel_trust_window_g
   {PARAM_NAME_4, PARAM_UNIT_4, 0.01f, 1.0f, 0.3f, KIND_FLOAT},  // estimator.wheel_speed_alpha
-  {PARAM_NAME_5, PARAM_UNIT_5, 0.0f, 10.0f, 2.0f, KIND_FLOAT},  // estimator.gyro_calibration_s
-  {PARAM_NAME_6, PARAM_UNIT_6, 0.0f, 3.0f, 3.0f, KIND_CHOICE},  // controller.kind
-  {PARAM_NAME_7, PARAM_UNIT_7, 0.0f, 10.0f, 1.6f, KIND_FLOAT},  // controller.kp_nm_rad
-  {PARAM_NAME_8, PARAM_UNIT_8, 0.0f, 20.0f, 0.0f, KIND_FLOAT},  // controller.ki_nm_rad_s
-  {PARAM_NAME_9, PARAM_UNIT_9, 0.0f, 1.0f, 0.16f, KIND_FLOAT},  // controller.kd_nm_s_rad
-  {PARAM_NAME_10, PARAM_UNIT_10, 1.0f, 500.0f, 40.0f, KIND_FLOAT},  // controller.d_filter_hz
-  {PARAM_NAME_11, PARAM_UNIT_11, -0.05f, 0.05f, 0.0016f, KIND_FLOAT},  // controller.kw_nm_s_rad
-  {PARAM_NAME_12, PARAM_UNIT_12, 0.0f, 1.0f, 0.05f, KIND_FLOAT},  // controller.integral_limit_nm
-  {PARAM_NAME_13, PARAM_UNIT_13, 10.0f, 100.0f, 85.0f, KIND_FLOAT},  // controller.output_limit_pct
-  {PARAM_NAME_14, PARAM_UNIT_14, 0.0f, 50.0f, 2.0f, KIND_FLOAT},  // controller.seed_gain_pwm_deg2
-  {PARAM_NAME_15, PARAM_UNIT_15, 1.0f, 60.0f, 25.0f, KIND_FLOAT},  // safety.tilt_cutoff_deg
-  {PARAM_NAME_16, PARAM_UNIT_16, 0.1f, 20.0f, 2.0f, KIND_FLOAT},  // safety.rearm_deg
-  {PARAM_NAME_17, PARAM_UNIT_17, 0.0f, 5.0f, 0.5f, KIND_FLOAT},  // safety.rearm_hold_s
-  {PARAM_NAME_18, PARAM_UNIT_18, 0.005f, 0.5f, 0.0535f, KIND_FLOAT},  // motor.k_t_nm_a
-  {PARAM_NAME_19, PARAM_UNIT_19, 0.005f, 0.5f, 0.069f, KIND_FLOAT},  // motor.k_e_v_s_rad
-  {PARAM_NAME_20, PARAM_UNIT_20, 0.2f, 20.0f, 2.18f, KIND_FLOAT},  // motor.resistance_ohm
-  {PARAM_NAME_21, PARAM_UNIT_21, 3.0f, 24.0f, 12.0f, KIND_FLOAT},  // motor.battery_v
-  {PARAM_NAME_22, PARAM_UNIT_22, 0.0f, 4.0f, 2.0f, KIND_FLOAT},  // motor.l298_drop_v
-  {PARAM_NAME_23, PARAM_UNIT_23, 0.1f, 10.0f, 2.0f, KIND_FLOAT},  // motor.current_limit_a
-  {PARAM_NAME_24, PARAM_UNIT_24, 4.0f, 10000.0f, 400.0f, KIND_INT},  // sensors.encoder.counts_per_rev
-  {PARAM_NAME_25, PARAM_UNIT_25, 0.0f, 1.0f, 0.0f, KIND_CHOICE},  // firmware.stop_mode
-  {PARAM_NAME_26, PARAM_UNIT_26, 20.0f, 2000.0f, 100.0f, KIND_INT},  // firmware.watchdog_ms
+  {PARAM_NAME_5, PARAM_UNIT_5, 0.0f, 1.0f, 0.0f, KIND_CHOICE},  // estimator.accel_calibration
+  {PARAM_NAME_6, PARAM_UNIT_6, 0.0f, 10.0f, 2.0f, KIND_FLOAT},  // estimator.gyro_calibration_s
+  {PARAM_NAME_7, PARAM_UNIT_7, 0.0f, 3.0f, 3.0f, KIND_CHOICE},  // controller.kind
+  {PARAM_NAME_8, PARAM_UNIT_8, 0.0f, 10.0f, 2.96f, KIND_FLOAT},  // controller.kp_nm_rad
+  {PARAM_NAME_9, PARAM_UNIT_9, 0.0f, 20.0f, 0.0f, KIND_FLOAT},  // controller.ki_nm_rad_s
+  {PARAM_NAME_10, PARAM_UNIT_10, 0.0f, 1.0f, 0.31f, KIND_FLOAT},  // controller.kd_nm_s_rad
+  {PARAM_NAME_11, PARAM_UNIT_11, 1.0f, 500.0f, 40.0f, KIND_FLOAT},  // controller.d_filter_hz
+  {PARAM_NAME_12, PARAM_UNIT_12, -0.05f, 0.05f, 0.001f, KIND_FLOAT},  // controller.kw_nm_s_rad
+  {PARAM_NAME_13, PARAM_UNIT_13, 0.0f, 1.0f, 0.05f, KIND_FLOAT},  // controller.integral_limit_nm
+  {PARAM_NAME_14, PARAM_UNIT_14, 10.0f, 100.0f, 85.0f, KIND_FLOAT},  // controller.output_limit_pct
+  {PARAM_NAME_15, PARAM_UNIT_15, 0.0f, 50.0f, 2.0f, KIND_FLOAT},  // controller.seed_gain_pwm_deg2
+  {PARAM_NAME_16, PARAM_UNIT_16, 1.0f, 60.0f, 25.0f, KIND_FLOAT},  // safety.tilt_cutoff_deg
+  {PARAM_NAME_17, PARAM_UNIT_17, 0.1f, 20.0f, 2.0f, KIND_FLOAT},  // safety.rearm_deg
+  {PARAM_NAME_18, PARAM_UNIT_18, 0.0f, 5.0f, 0.5f, KIND_FLOAT},  // safety.rearm_hold_s
+  {PARAM_NAME_19, PARAM_UNIT_19, 0.005f, 0.5f, 0.0535f, KIND_FLOAT},  // motor.k_t_nm_a
+  {PARAM_NAME_20, PARAM_UNIT_20, 0.005f, 0.5f, 0.069f, KIND_FLOAT},  // motor.k_e_v_s_rad
+  {PARAM_NAME_21, PARAM_UNIT_21, 0.2f, 20.0f, 2.18f, KIND_FLOAT},  // motor.resistance_ohm
+  {PARAM_NAME_22, PARAM_UNIT_22, 3.0f, 24.0f, 12.0f, KIND_FLOAT},  // motor.battery_v
+  {PARAM_NAME_23, PARAM_UNIT_23, 0.0f, 4.0f, 2.0f, KIND_FLOAT},  // motor.l298_drop_v
+  {PARAM_NAME_24, PARAM_UNIT_24, 0.1f, 10.0f, 2.0f, KIND_FLOAT},  // motor.current_limit_a
+  {PARAM_NAME_25, PARAM_UNIT_25, 4.0f, 10000.0f, 400.0f, KIND_INT},  // sensors.encoder.counts_per_rev
+  {PARAM_NAME_26, PARAM_UNIT_26, 0.0f, 1.0f, 0.0f, KIND_CHOICE},  // firmware.stop_mode
+  {PARAM_NAME_27, PARAM_UNIT_27, 20.0f, 2000.0f, 100.0f, KIND_INT},  // firmware.watchdog_ms
 };
