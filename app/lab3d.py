@@ -1,0 +1,163 @@
+"""The viser side of the lab: each browser gets its own 3D bike and control panel.
+
+``Lab3D`` builds, for every client that connects, a ``BikeScene`` in ``client.scene``
+and a ``Panel`` in ``client.gui``, bound to the session ``session_for_client`` picks for
+it (today the one main session; in a classroom, each learner's own).
+
+One display thread serves every client at about 30 Hz. It reads one ``state()``
+snapshot per session a tick (a short hold of the session's lock), poses the scene inside
+``client.atomic()``, and every third tick refreshes the plots and readouts. Sending is
+queueing: viser's buffers coalesce stale poses, so a stalled browser only misses frames
+and never slows a bike.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import viser
+
+from app.panel import Panel
+from app.scene import BikeScene
+from app.session import Session, SessionState
+
+log = logging.getLogger(__name__)
+
+SCENE_HZ = 30.0
+PANEL_EVERY = 3  # plots and readouts at SCENE_HZ / 3 = 10 Hz
+# The robot is 15 cm tall: look at it from behind and a little to its right, close up.
+CAMERA_POSITION = (-0.33, -0.25, 0.2)
+CAMERA_LOOK_AT = (0.0, 0.03, 0.08)
+CAMERA_FOV_RAD = 0.75  # 43°
+
+
+@dataclass
+class ClientView:
+    """What one browser sees: its scene and panel, and the session they show."""
+
+    client: viser.ClientHandle
+    session: Session
+    scene: BikeScene
+    panel: Panel
+
+
+class Lab3D:
+    """Per-client scenes and panels, and the thread that keeps them moving."""
+
+    def __init__(self, server: viser.ViserServer,
+                 session_for_client: Callable[[viser.ClientHandle], Session],
+                 rate_hz: float = SCENE_HZ) -> None:
+        self.server = server
+        self.session_for_client = session_for_client
+        self.period_s = 1.0 / rate_hz
+        self._views: dict[int, ClientView] = {}
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._started = False
+        self._pushes: dict[int, tuple[float, float]] = {}  # id(session) -> (N, when)
+        self._watched: dict[int, tuple[Session, Callable[[Session], None]]] = {}
+
+    # ---- lifecycle ------------------------------------------------------------------
+    def start(self) -> None:
+        if self._thread is not None:
+            return
+        cam = self.server.initial_camera
+        cam.position = CAMERA_POSITION
+        cam.look_at = CAMERA_LOOK_AT
+        cam.fov = CAMERA_FOV_RAD
+        cam.near = 0.005
+        if not self._started:  # viser has no way to unregister: register once
+            self.server.on_client_connect(self._on_connect)
+            self.server.on_client_disconnect(self._on_disconnect)
+            self._started = True
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="bikelab-scene", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        self._stop.set()
+        with self._lock:
+            watched = list(self._watched.values())
+            self._watched.clear()
+        for session, fn in watched:
+            if fn in session.listeners:
+                session.listeners.remove(fn)
+        if self._thread is not None:
+            self._thread.join(timeout)
+            self._thread = None
+
+    @property
+    def views(self) -> list[ClientView]:
+        with self._lock:
+            return list(self._views.values())
+
+    # ---- clients ----------------------------------------------------------------------
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        session = self.session_for_client(client)
+        cam = client.camera
+        cam.position = CAMERA_POSITION
+        cam.look_at = CAMERA_LOOK_AT
+        cam.fov = CAMERA_FOV_RAD
+        cam.near = 0.005
+        client.gui.configure_theme(control_width="large", show_share_button=False,
+                                   brand_color=(28, 126, 214))
+        scene = BikeScene(client.scene)
+        st = session.state()
+        params = session.params
+        with client.atomic():
+            scene.update(st, params.bike, params.motor.max_torque_nm)
+        panel = Panel(client, session)
+        with self._lock:
+            self._views[client.client_id] = ClientView(client, session, scene, panel)
+            if id(session) not in self._watched:
+                fn = self._session_changed
+                self._watched[id(session)] = (session, fn)
+                session.listeners.append(fn)
+
+    def _session_changed(self, session: Session) -> None:
+        """A session listener: note a push the moment it is made (it lasts ~5 ms)."""
+        force = session.state().push_force_n
+        if force != 0.0:
+            self._pushes[id(session)] = (force, time.monotonic())
+
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            self._views.pop(client.client_id, None)
+
+    # ---- the display thread -----------------------------------------------------------
+    def _run(self) -> None:
+        period = self.period_s
+        clock = time.perf_counter
+        deadline = clock()
+        tick = 0
+        while not self._stop.is_set():
+            deadline += period
+            self._tick(tick)
+            tick += 1
+            delay = deadline - clock()
+            if delay < 0:  # late: skip ahead rather than burst
+                deadline = clock()
+                delay = 0.001
+            self._stop.wait(delay)
+
+    def _tick(self, tick: int) -> None:
+        states: dict[int, SessionState] = {}
+        for view in self.views:
+            try:
+                key = id(view.session)
+                st = states.get(key)
+                if st is None:
+                    st = states[key] = view.session.state()
+                params = view.session.params
+                with view.client.atomic():
+                    view.scene.update(st, params.bike, params.motor.max_torque_nm,
+                                      last_push=self._pushes.get(key))
+                if tick % PANEL_EVERY == 0:
+                    view.panel.refresh(st)
+            except Exception:  # one broken view must not freeze the others
+                log.exception("display update failed for client %s", view.client.client_id)
