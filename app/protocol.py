@@ -130,12 +130,9 @@ def decode_line(line: bytes) -> tuple[Frame | None, str]:
     star = line.rfind(b"*")
     if star < 0 or len(line) - star != 5:
         return None, "crc"
-    try:
-        crc = int(line[star + 1:], 16)
-    except ValueError:
-        return None, "crc"
-    if not all(c in b"0123456789ABCDEFabcdef" for c in line[star + 1:]):
-        return None, "crc"
+    if not all(c in b"0123456789ABCDEF" for c in line[star + 1:]):
+        return None, "crc"  # upper-case hex only: a flipped case bit is damage too
+    crc = int(line[star + 1:], 16)
     body = line[:star]
     if crc16(body) != crc:
         return None, "crc"
