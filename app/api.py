@@ -19,10 +19,11 @@ from fastapi.responses import JSONResponse, PlainTextResponse, Response
 from pydantic import BaseModel, ConfigDict, Field, create_model
 from starlette.websockets import WebSocketDisconnect
 
+from app.access import Refused, SessionView, is_loopback, presented_token, token_matches
 from app.params import LabParams, ParamError, describe_errors
 from app.registry import CapacityError, SessionRegistry
-from app.session import Session as BikeSession
 from app.session import SessionState
+from app.settings import Settings
 
 SESSION_COOKIE = "bikelab_session"
 
@@ -32,16 +33,37 @@ def get_registry(request: Request) -> SessionRegistry:
     return request.app.state.registry
 
 
-def get_session(request: Request) -> BikeSession:
+def request_is_operator(request: Request) -> bool:
+    settings: Settings = request.app.state.settings
+    host = request.client.host if request.client else None
+    if settings.trust_loopback and is_loopback(host):
+        return True
+    return token_matches(presented_token(request.headers, request.cookies), settings.token_value)
+
+
+def get_session(request: Request) -> SessionView:
+    """The caller's bike, with the caller's rights."""
     registry: SessionRegistry = request.app.state.registry
     try:
-        return registry.for_visitor(request.cookies.get(SESSION_COOKIE))
+        session = registry.for_visitor(request.cookies.get(SESSION_COOKIE))
     except CapacityError as exc:
         raise HTTPException(503, str(exc)) from None
+    return SessionView(session, request_is_operator(request))
+
+
+def require_operator(request: Request) -> None:
+    """401 without a token, 403 with a wrong one."""
+    if request_is_operator(request):
+        return
+    if presented_token(request.headers, request.cookies) is None:
+        raise HTTPException(401, "the operator token is required",
+                            headers={"WWW-Authenticate": "Bearer"})
+    raise HTTPException(403, "that token is not the operator token")
 
 
 RegistryDep = Annotated[SessionRegistry, Depends(get_registry)]
-SessionDep = Annotated[BikeSession, Depends(get_session)]
+SessionDep = Annotated[SessionView, Depends(get_session)]
+OperatorDep = Annotated[None, Depends(require_operator)]
 
 
 # ---- models ------------------------------------------------------------------------------
@@ -253,6 +275,10 @@ def include_routers(app: FastAPI) -> None:
     @app.exception_handler(ParamError)
     async def _on_param_error(request: Request, exc: ParamError) -> JSONResponse:
         return _param_error(exc)
+
+    @app.exception_handler(Refused)
+    async def _on_refused(request: Request, exc: Refused) -> JSONResponse:
+        return JSONResponse(status_code=403, content={"detail": str(exc)})
 
     @app.exception_handler(RequestValidationError)
     async def _on_invalid_request(request: Request, exc: RequestValidationError) -> JSONResponse:

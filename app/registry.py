@@ -32,7 +32,12 @@ class SessionRegistry:
         self._seed = seed
         self._lock = threading.Lock()
         self.main = Session(self.base_params, seed=seed, session_id="main")
+        # The main bike is shared: only operators change it; anyone may push it.
+        self.main.open_to_students = False
         self._sessions: dict[str, Session] = {"main": self.main}
+        self.locked: frozenset[str] = frozenset()
+        self.challenge = ""
+        self.live_connections: dict[str, int] = {}
 
     def all(self) -> list[Session]:
         with self._lock:
@@ -58,6 +63,8 @@ class SessionRegistry:
                     f"this lab is full ({self.cap} bikes); ask the teacher to raise the cap")
             self._seed += 1
             s = Session(params or self.base_params, seed=self._seed)
+            s.locked = self.locked
+            s.challenge = self.challenge
             self._sessions[s.id] = s
             return s
 
@@ -78,7 +85,38 @@ class SessionRegistry:
         now = time.monotonic() if now is None else now
         with self._lock:
             dead = [sid for sid, s in self._sessions.items()
-                    if sid != "main" and now - s.last_seen > self.idle_s]
+                    if sid != "main" and not self.live_connections.get(sid)
+                    and now - s.last_seen > self.idle_s]
             for sid in dead:
                 del self._sessions[sid]
         return dead
+
+    # ---- the teacher's controls --------------------------------------------------------
+    def students(self) -> list[Session]:
+        return [s for s in self.all() if s.id != "main"]
+
+    def connected(self, session_id: str, delta: int) -> None:
+        """Count a browser's live 3D connection to a session (kept alive while > 0)."""
+        with self._lock:
+            n = self.live_connections.get(session_id, 0) + delta
+            if n > 0:
+                self.live_connections[session_id] = n
+            else:
+                self.live_connections.pop(session_id, None)
+        s = self.get(session_id)
+        if s is not None:
+            s.last_seen = time.monotonic()
+
+    def lock(self, names: frozenset[str]) -> None:
+        with self._lock:
+            self.locked = names
+            for s in self._sessions.values():
+                s.locked = names
+
+    def set_challenge(self, text: str) -> None:
+        with self._lock:
+            self.challenge = text
+            sessions = list(self._sessions.values())
+        for s in sessions:
+            s.challenge = text
+            s._notify()

@@ -12,23 +12,29 @@ import asyncio
 import contextlib
 import socket
 import sys
+import threading
 import time
 from collections.abc import AsyncIterator
 from pathlib import Path
+from urllib.parse import urlsplit
 
 import uvicorn
 import viser
 import websockets
-from fastapi import FastAPI, WebSocket
-from fastapi.responses import FileResponse, HTMLResponse
+from fastapi import FastAPI, Request, Response, WebSocket
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.websockets import WebSocketDisconnect
 
-from app.api import include_routers
+from app.access import SessionView, is_loopback, presented_token, token_matches
+from app.api import SESSION_COOKIE, include_routers
+from app.lab3d import Lab3D
 from app.loop import RealTimeLoop
 from app.params import LabParams
-from app.registry import SessionRegistry
+from app.registry import CapacityError, SessionRegistry
+from app.session import Session
 from app.settings import Settings
+from app.teacher import router as teacher_router
 
 STATIC = Path(__file__).resolve().parent.parent / "static"
 VISER_CLIENT = Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
@@ -51,29 +57,70 @@ class Lab:
         self.loop = RealTimeLoop(self.registry.all)
         self.viser_port_wanted = st.viser_port
         self.viser: viser.ViserServer | None = None
-        self.lab3d = None
+        self.lab3d: Lab3D | None = None
         self.started = time.monotonic()
+        self._reaper_stop = threading.Event()
+        self._reaper: threading.Thread | None = None
 
     def start(self) -> None:
+        # The loop thread must get the GIL back promptly even while viser and the event
+        # loop are busy: a shorter switch interval keeps its period error low.
+        sys.setswitchinterval(0.001)
         port = self.viser_port_wanted or free_port()
         self.viser = viser.ViserServer(host="127.0.0.1", port=port, label="Bike Lab",
                                        verbose=False)
         self.viser_port = self.viser.get_port()
-        try:
-            from app.lab3d import Lab3D
-        except ImportError:  # TEMPORARY until the 3D lab lands
-            Lab3D = None
-        if Lab3D is not None:
-            self.lab3d = Lab3D(self.viser, lambda client: self.registry.for_visitor(None))
-            self.lab3d.start()
+        self.lab3d = Lab3D(self.viser, self.session_for_viser_client)
+        self.lab3d.start()
         self.loop.start()
+        self._reaper_stop.clear()
+        self._reaper = threading.Thread(target=self._reap, name="bikelab-reaper", daemon=True)
+        self._reaper.start()
 
     def stop(self) -> None:
+        self._reaper_stop.set()
+        if self._reaper is not None:
+            self._reaper.join(5)
         self.loop.stop()
         if self.lab3d is not None:
             self.lab3d.stop()
         if self.viser is not None:
             self.viser.stop()
+
+    def _reap(self) -> None:
+        while not self._reaper_stop.wait(min(30.0, self.settings.idle_timeout_s / 4)):
+            self.registry.reap()
+
+    def session_for_viser_client(self, client: viser.ClientHandle) -> SessionView:
+        """The bike a 3D client shows, from the path the relay opened it with."""
+        path = ""
+        try:  # viser keeps the live connection (with its request) per client id
+            conn = self.viser._websock_server._live_connections[client.client_id]
+            path = conn.request.path
+        except (AttributeError, KeyError):
+            pass
+        parts = path.strip("/").split("/")
+        if len(parts) == 3 and parts[0] == "s":
+            session = self.registry.get(parts[1])
+            if session is not None:
+                return SessionView(session, operator=parts[2] == "op")
+        # A direct connection to viser's loopback port: the operator at the host.
+        return SessionView(self.registry.main, operator=True)
+
+
+def _visitor(request_or_ws, lab: Lab) -> tuple[Session | None, bool]:
+    """(the session this browser drives, whether it is the operator)."""
+    settings = lab.settings
+    host = request_or_ws.client.host if request_or_ws.client else None
+    operator = (settings.trust_loopback and is_loopback(host)) or token_matches(
+        presented_token(request_or_ws.headers, request_or_ws.cookies), settings.token_value)
+    wanted = request_or_ws.query_params.get("session")
+    if wanted and operator:  # the teacher's projector may show any bike
+        return lab.registry.get(wanted), operator
+    try:
+        return lab.registry.for_visitor(request_or_ws.cookies.get(SESSION_COOKIE)), operator
+    except CapacityError:
+        return None, operator
 
 
 def create_app(lab: Lab) -> FastAPI:
@@ -94,33 +141,71 @@ def create_app(lab: Lab) -> FastAPI:
     app.state.registry = lab.registry
     app.state.loop = lab.loop
     app.state.lab = lab
+    app.state.settings = lab.settings
     app.state.started = lab.started
     include_routers(app)
+    app.include_router(teacher_router)
+
+    @app.middleware("http")
+    async def same_origin_only(request: Request, call_next):
+        """Changes must come from the lab's own pages: refuse other origins (CSRF)."""
+        origin = request.headers.get("origin")
+        if (request.method not in ("GET", "HEAD", "OPTIONS") and origin
+                and urlsplit(origin).netloc != request.headers.get("host", "")):
+            return JSONResponse(status_code=403,
+                                content={"detail": "cross-origin requests are refused"})
+        return await call_next(request)
 
     @app.get("/", include_in_schema=False)
     def landing() -> FileResponse:
         return FileResponse(STATIC / "index.html")
 
+    @app.get("/teacher", include_in_schema=False)
+    def teacher_page() -> FileResponse:
+        return FileResponse(STATIC / "teacher.html")
+
     @app.get("/lab", include_in_schema=False)
     @app.get("/lab/", include_in_schema=False)
-    def lab_page() -> HTMLResponse:
-        return HTMLResponse(VISER_CLIENT.read_text(encoding="utf-8"))
+    def lab_page(request: Request) -> Response:
+        session, _ = _visitor(request, lab)
+        if session is None:
+            return HTMLResponse(FULL_PAGE, status_code=503)
+        page = HTMLResponse(VISER_CLIENT.read_text(encoding="utf-8"))
+        if lab.registry.mode == "per_student" and not request.query_params.get("session"):
+            page.set_cookie(SESSION_COOKIE, session.id, httponly=True, samesite="lax",
+                            max_age=int(lab.settings.idle_timeout_s))
+        return page
 
     @app.websocket("/lab")
     async def lab_socket(websocket: WebSocket) -> None:
-        await relay_to_viser(websocket, lab.viser_port)
+        session, operator = _visitor(websocket, lab)
+        if session is None:
+            await websocket.close(code=1013, reason="this lab is full")
+            return
+        role = "op" if operator else "st"
+        lab.registry.connected(session.id, +1)
+        try:
+            await relay_to_viser(websocket, lab.viser_port, f"/s/{session.id}/{role}")
+        finally:
+            lab.registry.connected(session.id, -1)
 
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
     return app
 
 
-async def relay_to_viser(websocket: WebSocket, viser_port: int) -> None:
+FULL_PAGE = """<!doctype html><meta charset="utf-8"><title>Bike Lab is full</title>
+<body style="font-family:system-ui;max-width:40rem;margin:3rem auto">
+<h1>This lab is full</h1><p>Every bike is taken. Ask your teacher to raise the number of
+bikes (<code>BIKELAB_MAX_SESSIONS</code>), or try again when someone leaves.</p></body>"""
+
+
+async def relay_to_viser(websocket: WebSocket, viser_port: int, path: str = "/") -> None:
     """Pass a browser's viser WebSocket through to the loopback viser server, both ways."""
     offered = websocket.headers.get("sec-websocket-protocol", "")
     protocols = [p.strip() for p in offered.split(",") if p.strip()]
     try:
         upstream = await websockets.connect(
-            f"ws://127.0.0.1:{viser_port}", subprotocols=protocols or None,
+            f"ws://127.0.0.1:{viser_port}{path}", subprotocols=protocols or None,
             max_size=None, compression=None, open_timeout=5,
         )
     except (TimeoutError, OSError, websockets.WebSocketException):

@@ -21,7 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from app.params import LabParams, apply_patch
+from app.access import Refused
+from app.params import LabParams, apply_patch, flatten
 from app.telemetry import TelemetryRing
 from app.wiring import SimBike, boot_calibration, brain_config
 from control.brain import Brain
@@ -106,18 +107,38 @@ class Session:
         self.steps = 0
         self.listeners: list[Callable[[Session], None]] = []
         self.last_push_ns = 0.0
+        # Access policy, set by the registry: may non-operators change this bike, and which
+        # parameters has the teacher locked.
+        self.open_to_students = True
+        self.locked: frozenset[str] = frozenset()
+        self.challenge = ""
         self._record()
 
+    def _check(self, operator: bool, patch: dict[str, Any] | None = None) -> None:
+        if operator:
+            return
+        if not self.open_to_students:
+            raise Refused("this bike is shared: only the teacher can change it (you may push it)")
+        if patch:
+            names = sorted(n for n in flatten(patch) if n in self.locked)
+            if names:
+                raise Refused(f"locked by the teacher: {', '.join(names)}")
+
     # ---- what UIs call -------------------------------------------------------------
-    def update_params(self, patch: dict[str, Any]) -> LabParams:
-        """Apply a partial nested update, or raise ParamError and change nothing."""
+    def update_params(self, patch: dict[str, Any], operator: bool = True) -> LabParams:
+        """Apply a partial nested update, or raise ParamError/Refused and change nothing."""
+        self._check(operator, patch if isinstance(patch, dict) else None)
         with self.lock:
             new = apply_patch(self.params, patch)
             self._install(new)
             return new
 
-    def replace_params(self, params: LabParams) -> LabParams:
+    def replace_params(self, params: LabParams, operator: bool = True) -> LabParams:
         """Install a whole, already validated parameter set (a preset)."""
+        if not operator:
+            changed = {k: v for k, v in flatten(params.model_dump()).items()
+                       if flatten(self.params.model_dump()).get(k) != v}
+            self._check(operator, changed)
         with self.lock:
             self._install(params)
             return params
@@ -131,10 +152,11 @@ class Session:
             self.last_push_ns = impulse_ns
         self._notify()
 
-    def reset(self, lean_deg: float = 0.0) -> None:
+    def reset(self, lean_deg: float = 0.0, operator: bool = True) -> None:
         """Stand the bike up at ``lean_deg`` and reboot its brain (gyro recalibrated)."""
         if not math.isfinite(lean_deg) or abs(lean_deg) >= 89.0:
             raise ValueError("lean_deg must be finite and within ±89°")
+        self._check(operator)
         with self.lock:
             accel = self.calibration
             self.bike.plant.reset(lean_deg)
@@ -148,32 +170,37 @@ class Session:
             self._record()
         self._notify()
 
-    def pause(self) -> None:
+    def pause(self, operator: bool = True) -> None:
+        self._check(operator)
         with self.lock:
             self.paused = True
         self._notify()
 
-    def resume(self) -> None:
+    def resume(self, operator: bool = True) -> None:
+        self._check(operator)
         with self.lock:
             self.paused = False
         self._notify()
 
-    def single_step(self, periods: int = 1) -> None:
+    def single_step(self, periods: int = 1, operator: bool = True) -> None:
         """While paused, advance exactly ``periods`` control periods."""
+        self._check(operator)
         with self.lock:
             self.paused = True
             self._step_requests += periods
         self._notify()
 
-    def set_speed(self, speed: float) -> None:
+    def set_speed(self, speed: float, operator: bool = True) -> None:
         if not (math.isfinite(speed) and SPEED_MIN <= speed <= SPEED_MAX):
             raise ValueError(f"speed must be between {SPEED_MIN} and {SPEED_MAX}")
+        self._check(operator)
         with self.lock:
             self.speed = speed
         self._notify()
 
-    def apply_calibration(self, calibration: Calibration) -> None:
+    def apply_calibration(self, calibration: Calibration, operator: bool = True) -> None:
         """Give the brain new calibration values (as writing them to EEPROM would)."""
+        self._check(operator)
         with self.lock:
             self.calibration = calibration
             self.bike.calibration = calibration

@@ -34,6 +34,8 @@ class Settings(BaseSettings):
     max_sessions: int = Field(40, ge=1, le=500, description="Refuse new bikes past this many.")
     idle_timeout_s: float = Field(1800.0, ge=10.0, le=86400.0,
                                   description="Forget a student's bike after this long unseen.")
+    trust_loopback: bool = Field(True, description="Treat requests from this machine's own "
+                                 "loopback as the operator's (turn off behind a proxy).")
     token: SecretStr | None = Field(None, description="Operator token for the teacher's "
                                     "controls, session-wide changes and the serial port.")
 
@@ -46,6 +48,10 @@ class Settings(BaseSettings):
             except ValueError:
                 raise ValueError(f"host must be an IP address or localhost, got {v!r}") from None
         return v
+
+    @property
+    def token_value(self) -> str | None:
+        return self.token.get_secret_value() if self.token is not None else None
 
     @property
     def loopback(self) -> bool:

@@ -103,7 +103,7 @@ def test_state_has_the_documented_fields(api):
 def test_push_moves_the_bike_in_its_sign_and_it_recovers(api):
     api.post("/api/reset", json={"lean_deg": 0.0})
     time.sleep(0.5)
-    r = api.post("/api/push", json={"impulse_ns": 0.03})
+    r = api.post("/api/push", json={"impulse_ns": 0.05})
     assert r.status_code == 200
     peak = 0.0
     t_end = time.monotonic() + 0.4
