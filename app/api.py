@@ -42,13 +42,24 @@ def request_is_operator(request: Request) -> bool:
 
 
 def get_session(request: Request) -> SessionView:
-    """The caller's bike, with the caller's rights."""
+    """The caller's bike, with the caller's rights.
+
+    With one bike per student, a caller with no bike yet reads the shared main bike, and
+    gets a bike of its own (and its cookie) with its first change.
+    """
     registry: SessionRegistry = request.app.state.registry
-    try:
-        session = registry.for_visitor(request.cookies.get(SESSION_COOKIE))
-    except CapacityError as exc:
-        raise HTTPException(503, str(exc)) from None
-    return SessionView(session, request_is_operator(request))
+    operator = request_is_operator(request)
+    session = registry.get(request.cookies.get(SESSION_COOKIE))
+    if session is None:
+        if registry.mode == "shared" or request.method in ("GET", "HEAD"):
+            session = registry.main
+        else:
+            try:
+                session = registry.create()
+            except CapacityError as exc:
+                raise HTTPException(503, str(exc)) from None
+            request.state.new_session_id = session.id
+    return SessionView(session, operator)
 
 
 def require_operator(request: Request) -> None:

@@ -154,7 +154,12 @@ def create_app(lab: Lab) -> FastAPI:
                 and urlsplit(origin).netloc != request.headers.get("host", "")):
             return JSONResponse(status_code=403,
                                 content={"detail": "cross-origin requests are refused"})
-        return await call_next(request)
+        response = await call_next(request)
+        new_id = getattr(request.state, "new_session_id", None)
+        if new_id:  # a caller's first change gave it a bike: let it find the bike again
+            response.set_cookie(SESSION_COOKIE, new_id, httponly=True, samesite="lax",
+                                max_age=int(lab.settings.idle_timeout_s))
+        return response
 
     @app.get("/", include_in_schema=False)
     def landing() -> FileResponse:

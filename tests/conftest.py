@@ -59,3 +59,18 @@ def live_server() -> Iterator[LiveServer]:
     srv = start_live_server()
     yield srv
     srv.stop()
+
+
+@pytest.fixture(scope="module")
+def server_factory():
+    """Start servers with given settings; all are stopped after the module."""
+    started: list[LiveServer] = []
+
+    def start(params: LabParams | None = None, **settings) -> LiveServer:
+        srv = start_live_server(params, **settings)
+        started.append(srv)
+        return srv
+
+    yield start
+    for srv in started:
+        srv.stop()

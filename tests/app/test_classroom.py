@@ -1,0 +1,206 @@
+"""A classroom server: a bike per student, the teacher's controls, and access control.
+
+The server runs for real on 127.0.0.1 with ``trust_loopback`` off, so requests from this
+machine count as students unless they carry the token, as a student's laptop would.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+
+import httpx
+import pytest
+
+from app.settings import Settings, SettingsError
+
+TOKEN = "teacher-token-0123456789"
+
+
+@pytest.fixture(scope="module")
+def classroom(server_factory):
+    return server_factory(mode="per_student", token=TOKEN, trust_loopback=False,
+                          max_sessions=30)
+
+
+def student(srv) -> httpx.Client:
+    """A browser of its own: it opens the lab page, which gives it a bike and a cookie."""
+    c = httpx.Client(base_url=srv.url, timeout=10)
+    r = c.get("/lab/")
+    assert r.status_code == 200
+    return c
+
+
+def teacher(srv) -> httpx.Client:
+    return httpx.Client(base_url=srv.url, timeout=10, headers={"Authorization": f"Bearer {TOKEN}"})
+
+
+def test_each_browser_gets_its_own_bike_and_a_reload_finds_it_again(classroom):
+    a, b = student(classroom), student(classroom)
+    ida = a.get("/api/state").json()["session_id"]
+    idb = b.get("/api/state").json()["session_id"]
+    assert ida != idb and "main" not in (ida, idb)
+    assert a.get("/lab/").status_code == 200  # a reload
+    assert a.get("/api/state").json()["session_id"] == ida
+    a.close()
+    b.close()
+
+
+def test_one_students_slider_never_moves_another_students_bike(classroom):
+    a, b = student(classroom), student(classroom)
+    before_b = b.get("/api/params").json()
+    r = a.patch("/api/params", json={"controller": {"kp_nm_rad": 1.0}})
+    assert r.status_code == 200
+    assert a.get("/api/params").json()["controller"]["kp_nm_rad"] == 1.0
+    assert b.get("/api/params").json() == before_b
+    a.post("/api/push", json={"impulse_ns": 0.05})
+    time.sleep(0.15)
+    assert abs(b.get("/api/state").json()["lean_deg"]) < 0.5
+    a.close()
+    b.close()
+
+
+def test_teacher_routes_need_the_token(classroom):
+    with httpx.Client(base_url=classroom.url, timeout=10) as anon:
+        assert anon.get("/api/teacher/sessions").status_code == 401
+        wrong = anon.get("/api/teacher/sessions", headers={"Authorization": "Bearer nope-nope-nope"})
+        assert wrong.status_code == 403
+        assert anon.post("/api/teacher/reset-all").status_code == 401
+        assert anon.post("/api/teacher/lock", json={"fields": []}).status_code == 401
+        assert anon.post("/api/teacher/login", json={"token": "wrong"}).status_code == 403
+    with teacher(classroom) as t:
+        rows = t.get("/api/teacher/sessions").json()
+        assert any(r["session_id"] == "main" for r in rows)
+
+
+def test_teacher_login_cookie_makes_a_browser_the_operator(classroom):
+    with httpx.Client(base_url=classroom.url, timeout=10) as c:
+        assert c.post("/api/teacher/login", json={"token": TOKEN}).status_code == 204
+        assert c.get("/api/teacher/sessions").status_code == 200
+
+
+def test_an_api_caller_gets_a_bike_with_its_first_change(classroom):
+    with httpx.Client(base_url=classroom.url, timeout=10) as c:
+        assert c.get("/api/state").json()["session_id"] == "main"
+        n = len(classroom.lab.registry)
+        assert c.post("/api/push", json={"impulse_ns": 0.01}).status_code == 200
+        mine = c.get("/api/state").json()["session_id"]
+        assert mine != "main" and len(classroom.lab.registry) == n + 1
+        c.post("/api/push", json={"impulse_ns": 0.01})
+        assert c.get("/api/state").json()["session_id"] == mine
+
+
+def test_reading_state_stays_open(classroom):
+    with httpx.Client(base_url=classroom.url, timeout=10) as anon:
+        assert anon.get("/api/state").status_code == 200
+        assert anon.get("/api/health").status_code == 200
+        assert anon.get("/api/params").status_code == 200
+
+
+def test_locked_parameters_are_refused_for_students_but_not_the_teacher(classroom):
+    a = student(classroom)
+    with teacher(classroom) as t:
+        r = t.post("/api/teacher/lock", json={"fields": ["controller.kp_nm_rad"]})
+        assert r.status_code == 200 and r.json()["locked"] == ["controller.kp_nm_rad"]
+        try:
+            before = a.get("/api/params").json()
+            refused = a.patch("/api/params", json={"controller": {"kp_nm_rad": 2.0}})
+            assert refused.status_code == 403 and "locked" in refused.json()["detail"]
+            assert a.get("/api/params").json() == before
+            ok = a.patch("/api/params", json={"controller": {"kd_nm_s_rad": 0.3}})
+            assert ok.status_code == 200
+            assert t.post("/api/teacher/lock", json={"fields": ["no.such"]}).status_code == 422
+        finally:
+            t.post("/api/teacher/lock", json={"fields": []})
+    a.close()
+
+
+def test_broadcast_reaches_every_bike_and_a_bad_preset_changes_none(classroom):
+    a, b = student(classroom), student(classroom)
+    with teacher(classroom) as t:
+        r = t.post("/api/teacher/broadcast",
+                   json={"params": {"bike": {"ballast_mass_kg": 0.25}}, "challenge": "Keep it up"})
+        assert r.status_code == 200
+        assert a.get("/api/params").json()["bike"]["ballast_mass_kg"] == 0.25
+        assert b.get("/api/params").json()["bike"]["ballast_mass_kg"] == 0.25
+        bad = t.post("/api/teacher/broadcast", json={"params": {"bike": {"ballast_mass_kg": 99}}})
+        assert bad.status_code == 422
+        assert b.get("/api/params").json()["bike"]["ballast_mass_kg"] == 0.25
+        assert t.post("/api/teacher/reset-all", json={"lean_deg": 1.0}).status_code == 200
+        assert a.get("/api/state").json()["t_s"] < 1.0
+    a.close()
+    b.close()
+
+
+def test_students_may_push_the_shared_bike_but_not_change_it(server_factory):
+    srv = server_factory(mode="shared", token=TOKEN, trust_loopback=False)
+    with httpx.Client(base_url=srv.url, timeout=10) as s:
+        assert s.post("/api/push", json={"impulse_ns": 0.01}).status_code == 200
+        before = s.get("/api/params").json()
+        r = s.patch("/api/params", json={"controller": {"kp_nm_rad": 1.0}})
+        assert r.status_code == 403
+        assert s.post("/api/reset").status_code == 403
+        assert s.post("/api/pause").status_code == 403
+        assert s.get("/api/params").json() == before
+    with teacher(srv) as t:
+        assert t.patch("/api/params", json={"controller": {"kp_nm_rad": 1.0}}).status_code == 200
+
+
+def test_cross_origin_changes_are_refused(classroom):
+    a = student(classroom)
+    r = a.post("/api/push", json={"impulse_ns": 0.01}, headers={"Origin": "http://elsewhere.test"})
+    assert r.status_code == 403
+    same = a.post("/api/push", json={"impulse_ns": 0.01},
+                  headers={"Origin": classroom.url})
+    assert same.status_code == 200
+    a.close()
+
+
+def test_new_sessions_past_the_cap_are_refused_with_a_clear_message(server_factory):
+    srv = server_factory(mode="per_student", token=TOKEN, trust_loopback=False,
+                         max_sessions=2)  # main + one student
+    first = student(srv)
+    late = httpx.Client(base_url=srv.url, timeout=10)
+    r = late.get("/lab/")
+    assert r.status_code == 503 and "full" in r.text
+    refused = late.post("/api/push", json={"impulse_ns": 0.01})
+    assert refused.status_code == 503 and "full" in refused.json()["detail"]
+    assert late.get("/api/state").json()["session_id"] == "main"  # reads stay open
+    assert first.get("/api/state").status_code == 200
+    first.close()
+    late.close()
+
+
+def test_idle_sessions_are_reaped_but_connected_ones_kept(classroom):
+    registry = classroom.lab.registry
+    a = student(classroom)
+    sid = a.get("/api/state").json()["session_id"]
+    registry.connected(sid, +1)
+    assert sid not in registry.reap(now=time.monotonic() + 10 * registry.idle_s)
+    registry.connected(sid, -1)
+    assert sid in registry.reap(now=time.monotonic() + 10 * registry.idle_s)
+    assert registry.get(sid) is None
+    # The browser comes back after its bike was reaped: it gets a fresh one.
+    assert a.get("/api/state").json()["session_id"] != sid
+    a.close()
+
+
+@pytest.mark.parametrize("token", ["", "changeme", "short"])
+def test_a_public_bind_with_a_weak_token_is_refused(token):
+    with pytest.raises(SettingsError):
+        Settings(host="0.0.0.0", token=token).checked()
+
+
+def test_a_public_bind_without_a_token_gets_a_generated_one():
+    settings, generated = Settings(host="0.0.0.0").checked()
+    assert generated and len(settings.token_value) >= 20
+
+
+def test_serve_refuses_to_start_on_a_public_bind_with_the_default_token():
+    env = dict(os.environ, BIKELAB_TOKEN="changeme")
+    r = subprocess.run([sys.executable, "-m", "app.cli", "serve", "--host", "0.0.0.0", "--port", "1"],
+                       env=env, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert "refusing" in r.stderr and "Traceback" not in r.stderr
