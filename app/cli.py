@@ -188,7 +188,7 @@ COMMANDS = {"params": cmd_params, "simulate": cmd_simulate, "serve": cmd_serve}
 def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
-        handler = COMMANDS.get(args.command) or getattr(args, "handler", None)
+        handler = COMMANDS.get(args.command) or args.func
         return handler(args)
     except UsageError as exc:
         print(exc, file=sys.stderr)
