@@ -29,6 +29,7 @@ log = logging.getLogger(__name__)
 
 SCENE_HZ = 30.0
 PANEL_EVERY = 3  # plots and readouts at SCENE_HZ / 3 = 10 Hz
+MAX_FAILURES = 90  # a view failing for 3 s in a row is dropped
 # The robot is 15 cm tall: look at it from behind and a little to its right, close up.
 CAMERA_POSITION = (-0.33, -0.25, 0.2)
 CAMERA_LOOK_AT = (0.0, 0.03, 0.08)
@@ -43,6 +44,7 @@ class ClientView:
     session: Session
     scene: BikeScene
     panel: Panel
+    failures: int = 0  # consecutive failed updates
 
 
 class Lab3D:
@@ -59,8 +61,9 @@ class Lab3D:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._started = False
-        self._pushes: dict[int, tuple[float, float]] = {}  # id(session) -> (N, when)
-        self._watched: dict[int, tuple[Session, Callable[[Session], None]]] = {}
+        # Keyed by session id: a client may be handed a per-client view of a session.
+        self._pushes: dict[str, tuple[float, float]] = {}  # latest push: (N, when)
+        self._watched: dict[str, Session] = {}  # sessions we listen to
 
     # ---- lifecycle ------------------------------------------------------------------
     def start(self) -> None:
@@ -84,9 +87,8 @@ class Lab3D:
         with self._lock:
             watched = list(self._watched.values())
             self._watched.clear()
-        for session, fn in watched:
-            if fn in session.listeners:
-                session.listeners.remove(fn)
+        for session in watched:
+            self._unwatch(session)
         if self._thread is not None:
             self._thread.join(timeout)
             self._thread = None
@@ -114,20 +116,34 @@ class Lab3D:
         panel = Panel(client, session)
         with self._lock:
             self._views[client.client_id] = ClientView(client, session, scene, panel)
-            if id(session) not in self._watched:
-                fn = self._session_changed
-                self._watched[id(session)] = (session, fn)
-                session.listeners.append(fn)
+            if session.id not in self._watched:
+                self._watched[session.id] = session
+                session.listeners.append(self._session_changed)
 
     def _session_changed(self, session: Session) -> None:
         """A session listener: note a push the moment it is made (it lasts ~5 ms)."""
         force = session.state().push_force_n
         if force != 0.0:
-            self._pushes[id(session)] = (force, time.monotonic())
+            self._pushes[session.id] = (force, time.monotonic())
+
+    def _unwatch(self, session: Session) -> None:
+        try:
+            session.listeners.remove(self._session_changed)
+        except ValueError:
+            pass
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
-            self._views.pop(client.client_id, None)
+            view = self._views.pop(client.client_id, None)
+            if view is None:
+                return
+            sid = view.session.id
+            if any(v.session.id == sid for v in self._views.values()):
+                return
+            session = self._watched.pop(sid, None)
+            self._pushes.pop(sid, None)
+        if session is not None:
+            self._unwatch(session)
 
     # ---- the display thread -----------------------------------------------------------
     def _run(self) -> None:
@@ -146,10 +162,10 @@ class Lab3D:
             self._stop.wait(delay)
 
     def _tick(self, tick: int) -> None:
-        states: dict[int, SessionState] = {}
+        states: dict[str, SessionState] = {}
         for view in self.views:
             try:
-                key = id(view.session)
+                key = view.session.id
                 st = states.get(key)
                 if st is None:
                     st = states[key] = view.session.state()
@@ -159,5 +175,11 @@ class Lab3D:
                                       last_push=self._pushes.get(key))
                 if tick % PANEL_EVERY == 0:
                     view.panel.refresh(st)
+                view.failures = 0
             except Exception:  # one broken view must not freeze the others
-                log.exception("display update failed for client %s", view.client.client_id)
+                view.failures += 1
+                if view.failures == 1:
+                    log.exception("display update failed for client %s",
+                                  view.client.client_id)
+                if view.failures >= MAX_FAILURES:
+                    self._on_disconnect(view.client)

@@ -1,0 +1,297 @@
+"""The 3D lab on a real viser server, seen by a headless client speaking viser's protocol.
+
+The probe opens viser's WebSocket with the ``viser-v<version>`` subprotocol, sends a
+camera message (a client counts as connected only after its first one), and decodes
+the server's frames: 16 bytes of lengths, a zstd-compressed msgpack payload, then raw
+binary buffers (not needed here).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable, Iterator
+
+import msgspec
+import pytest
+import viser
+import zstandard
+from viser import _messages
+from websockets.sync.client import connect
+
+from app.lab3d import Lab3D
+from app.loop import RealTimeLoop
+from app.session import Session
+
+pytestmark = pytest.mark.timeout(60)
+
+
+class Probe:
+    """A headless viser client: records every message the server sends it."""
+
+    def __init__(self, port: int) -> None:
+        self.ws = connect(f"ws://127.0.0.1:{port}", max_size=None,
+                          subprotocols=[f"viser-v{viser.__version__}"])
+        self.messages: list[dict] = []
+        self.lock = threading.Lock()
+        self._zstd = zstandard.ZstdDecompressor()
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+        self.send(_messages.ViewerCameraMessage(
+            wxyz=(1.0, 0.0, 0.0, 0.0), position=(-0.5, 0.0, 0.1), fov=1.0, near=0.01,
+            far=100.0, image_height=720, image_width=1280, look_at=(0.0, 0.0, 0.08),
+            up_direction=(0.0, 0.0, 1.0)))
+
+    def send(self, message: _messages.Message) -> None:
+        self.ws.send(msgspec.msgpack.encode(message.as_serializable_dict()))
+
+    def _read(self) -> None:
+        try:
+            for frame in self.ws:
+                inner_len = int.from_bytes(frame[0:8], "little")
+                comp_len = int.from_bytes(frame[8:16], "little")
+                inner = self._zstd.decompress(frame[16:16 + comp_len],
+                                              max_output_size=inner_len)
+                batch = msgspec.msgpack.decode(inner)["messages"]
+                with self.lock:
+                    self.messages.extend(batch)
+        except Exception:
+            pass
+
+    def close(self) -> None:
+        self.ws.close()
+
+    def snapshot(self) -> list[dict]:
+        with self.lock:
+            return list(self.messages)
+
+    def wait_for(self, predicate: Callable[[list[dict]], object], timeout: float = 10.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            result = predicate(self.snapshot())
+            if result:
+                return result
+            time.sleep(0.05)
+        raise AssertionError("timed out waiting for the server")
+
+    # ---- what the scene and panel look like to this client ------------------------------
+    def node_names(self) -> set[str]:
+        return {m["name"] for m in self.snapshot()
+                if m["type"].endswith("Message") and "props" in m and "name" in m}
+
+    def lean_deg(self, name: str = "/bike") -> float | None:
+        """The node's roll as last sent, in the lab's sign (positive: top to the left)."""
+        last = None
+        for m in self.snapshot():
+            if m["type"] == "SetOrientationMessage" and m["name"] == name:
+                last = m["wxyz"]
+        if last is None:
+            return None
+        w, x = last[0], last[1]
+        return -math.degrees(2 * math.atan2(x, w))
+
+    def gui(self, label_prefix: str, kind: str = "GuiSliderMessage") -> dict:
+        for m in self.snapshot():
+            if m["type"] == kind and str(m["props"].get("label", "")).startswith(label_prefix):
+                return m
+        raise KeyError(label_prefix)
+
+    def gui_value(self, uuid: str) -> object:
+        value = None
+        for m in self.snapshot():
+            if m.get("uuid") != uuid:
+                continue
+            if m["type"] == "GuiUpdateMessage" and "value" in m["updates"]:
+                value = m["updates"]["value"]
+            elif "value" in m and m["type"].startswith("Gui"):
+                value = m["value"]
+        return value
+
+    def markdown_contents(self) -> list[str]:
+        """Every markdown text as last sent (creations and later content updates)."""
+        content: dict[str, str] = {}
+        for m in self.snapshot():
+            if m["type"] == "GuiMarkdownMessage":
+                content[m["uuid"]] = m["props"]["_markdown"]
+            elif m["type"] == "GuiUpdateMessage" and "_markdown" in m["updates"]:
+                content[m["uuid"]] = m["updates"]["_markdown"]
+        return list(content.values())
+
+    def color_of(self, name: str) -> tuple | None:
+        color = None
+        for m in self.snapshot():
+            if m.get("name") != name:
+                continue
+            if "props" in m and "color" in m["props"]:
+                color = tuple(m["props"]["color"])
+            elif m["type"] == "SceneNodeUpdateMessage" and "color" in m["updates"]:
+                color = tuple(m["updates"]["color"])
+        return color
+
+
+class Rig:
+    def __init__(self, sessions: list[Session]) -> None:
+        self.sessions = sessions
+        self.server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+        self.port = self.server.get_port()
+        self.loop = RealTimeLoop(lambda: self.sessions)
+        self.loop.start()
+        self._next = 0
+        self._assign_lock = threading.Lock()
+        self.lab = Lab3D(self.server, self._session_for)
+        self.lab.start()
+
+    def _session_for(self, client: viser.ClientHandle) -> Session:
+        with self._assign_lock:  # clients in connection order get sessions in order
+            s = self.sessions[min(self._next, len(self.sessions) - 1)]
+            self._next += 1
+            return s
+
+    def stop(self) -> None:
+        self.lab.stop()
+        self.loop.stop()
+        self.server.stop()
+
+
+@pytest.fixture
+def rig() -> Iterator[Rig]:
+    r = Rig([Session(seed=1, lean_deg=1.0)])
+    yield r
+    r.stop()
+
+
+def _upright_for(probe: Probe, seconds: float, within_deg: float = 0.5) -> bool:
+    deadline = time.monotonic() + 8.0
+    since = None
+    while time.monotonic() < deadline:
+        lean = probe.lean_deg()
+        if lean is not None and abs(lean) < within_deg:
+            since = since or time.monotonic()
+            if time.monotonic() - since >= seconds:
+                return True
+        else:
+            since = None
+        time.sleep(0.05)
+    return False
+
+
+def test_client_gets_the_bike_and_it_leans_with_a_push_then_stands_up(rig: Rig):
+    probe = Probe(rig.port)
+    try:
+        names = probe.wait_for(lambda _: {"/bike", "/bike/reaction_wheel/disc"}
+                               <= probe.node_names() and probe.node_names())
+        for part in ("/bike/chassis", "/bike/road_wheel_front", "/bike/road_wheel_rear",
+                     "/bike/motor", "/bike/imu", "/bike/ballast", "/true_up", "/est_up",
+                     "/ground"):
+            assert part in names
+        assert _upright_for(probe, 0.5), "the bike should settle upright before the push"
+
+        rig.sessions[0].push(0.05)  # to the left: positive lean
+        peak = probe.wait_for(lambda _: (lean := probe.lean_deg()) is not None
+                              and lean > 1.0 and lean, timeout=3.0)
+        assert peak > 1.0
+        # The push arrow shows for a moment.
+        probe.wait_for(lambda ms: any(m["type"] == "SetSceneNodeVisibilityMessage"
+                                      and m["name"] == "/push" and m["visible"] for m in ms),
+                       timeout=2.0)
+        assert _upright_for(probe, 0.5), "the bike should recover and stand upright"
+        # The reaction wheel turned (its pose is sent relative to the frame).
+        assert probe.lean_deg("/bike/reaction_wheel") is not None
+    finally:
+        probe.close()
+
+
+def test_panel_is_generated_from_the_schema_and_drives_the_session(rig: Rig):
+    probe = Probe(rig.port)
+    session = rig.sessions[0]
+    try:
+        kp = probe.wait_for(lambda _: _try(lambda: probe.gui("Kp")))
+        assert kp["props"]["label"].startswith("Kp (N·m/rad)")
+        assert kp["props"]["min"] == 0.0 and kp["props"]["max"] == 10.0
+        mgl = session.params.derived()["min_kp_nm_rad"]
+        assert any(abs(mark["value"] - round(mgl, 2)) < 1e-9 for mark in kp["props"]["_marks"])
+        assert "m·g·l" in (kp["props"]["hint"] or "")
+        probe.wait_for(lambda _: any(f"Kp must exceed **{mgl:.2f} N·m/rad**" in c
+                                     for c in probe.markdown_contents()))
+        for label in ("Kd", "Ki", "Kw", "Seed constant", "Low-pass", "k_t", "Battery",
+                      "Current limit", "Frame mass", "Ballast h"):
+            probe.gui(label)
+        probe.gui("Frame inertia", "GuiNumberMessage")  # spans decades: typed, not slid
+        probe.gui("Controller", "GuiDropdownMessage")
+        probe.gui("Estimator", "GuiDropdownMessage")
+        assert any(m["type"] == "GuiUplotMessage" for m in probe.snapshot())
+        probe.wait_for(lambda _: any("| S1 | S2 | S3 | S4 | Result |" in c
+                                     for c in probe.markdown_contents()))
+
+        # A slider change reaches the session at once.
+        probe.send(_messages.GuiUpdateMessage(kp["uuid"], {"value": 2.5}))
+        probe.wait_for(lambda _: session.params.controller.kp_nm_rad == 2.5, timeout=3.0)
+
+        # Below m·g·l the panel warns.
+        probe.send(_messages.GuiUpdateMessage(kp["uuid"], {"value": 0.3}))
+        probe.wait_for(lambda _: any("below m·g·l" in c for c in probe.markdown_contents()),
+                       timeout=3.0)
+
+        # A refused value changes nothing, says why, and the slider snaps back.
+        rate = probe.gui("Loop rate")
+        before = session.params_version
+        sent_at = len(probe.snapshot())
+        probe.send(_messages.GuiUpdateMessage(rate["uuid"], {"value": 210}))
+        probe.wait_for(lambda _: any("Not applied" in c and "multiple" in c
+                                     for c in probe.markdown_contents()), timeout=3.0)
+        assert session.params.controller.rate_hz == 200
+        assert session.params_version == before
+        # The server writes the value in force back to the control (our own 210 is
+        # never echoed to us, so any update for it after the send is the snap-back).
+        probe.wait_for(lambda ms: any(
+            m["type"] == "GuiUpdateMessage" and m["uuid"] == rate["uuid"]
+            and m["updates"].get("value") == 200 for m in ms[sent_at:]), timeout=3.0)
+
+        # A change made elsewhere (the API) moves the control.
+        kd = probe.gui("Kd")
+        session.update_params({"controller": {"kd_nm_s_rad": 0.123}})
+        probe.wait_for(lambda _: probe.gui_value(kd["uuid"]) == 0.123, timeout=3.0)
+    finally:
+        probe.close()
+
+
+def test_a_fallen_bike_turns_red(rig: Rig):
+    probe = Probe(rig.port)
+    session = rig.sessions[0]
+    try:
+        probe.wait_for(lambda _: probe.color_of("/bike/chassis") is not None)
+        assert probe.color_of("/bike/chassis") != (220, 50, 47)
+        session.update_params({"controller": {"kind": "off"}})
+        session.reset(5.0)
+        probe.wait_for(lambda _: probe.color_of("/bike/chassis") == (220, 50, 47), timeout=8.0)
+        probe.wait_for(lambda _: any("FALLEN" in c for c in probe.markdown_contents()),
+                       timeout=2.0)
+    finally:
+        probe.close()
+
+
+def test_each_client_shows_its_own_session():
+    rig = Rig([Session(seed=1, lean_deg=0.0), Session(seed=2, lean_deg=0.0)])
+    a = Probe(rig.port)
+    try:
+        a.wait_for(lambda _: a.lean_deg() is not None)
+        b = Probe(rig.port)
+        try:
+            b.wait_for(lambda _: b.lean_deg() is not None)
+            rig.sessions[1].push(0.05)
+            b.wait_for(lambda _: (lean := b.lean_deg()) is not None and lean > 1.0,
+                       timeout=3.0)
+            assert abs(a.lean_deg()) < 0.5
+        finally:
+            b.close()
+    finally:
+        a.close()
+        rig.stop()
+
+
+def _try(fn):
+    try:
+        return fn()
+    except KeyError:
+        return None
