@@ -259,7 +259,7 @@ def serve(settings: Settings, params: LabParams | None = None,
     lab = Lab(params, settings=settings)
     app = create_app(lab)
     config = uvicorn.Config(app, host=host, port=port, workers=1, log_level="warning",
-                            ws_max_size=64 * 1024 * 1024)
+                            ws_max_size=64 * 1024 * 1024, ws_per_message_deflate=False)
     server = uvicorn.Server(config)
     shown = "127.0.0.1" if host in ("0.0.0.0", "::") else host
     print(f"Bike Lab is running. Open http://{shown}:{port}/ in a browser (Ctrl-C to stop).",

@@ -37,7 +37,9 @@ def start_live_server(params: LabParams | None = None, **settings) -> LiveServer
     lab = Lab(params, settings=Settings(**settings))
     app = create_app(lab)
     port = free_port()
-    config = uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", workers=1)
+    # viser's frames are already compressed: deflating them again only burns CPU.
+    config = uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", workers=1,
+                            ws_per_message_deflate=False)
     server = uvicorn.Server(config)
     thread = threading.Thread(target=server.run, daemon=True)
     thread.start()
