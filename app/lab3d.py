@@ -31,8 +31,8 @@ SCENE_HZ = 30.0
 PANEL_EVERY = 3  # plots and readouts at SCENE_HZ / 3 = 10 Hz
 MAX_FAILURES = 90  # a view failing for 3 s in a row is dropped
 # The robot is 15 cm tall: look at it from behind and a little to its right, close up.
-CAMERA_POSITION = (-0.33, -0.25, 0.2)
-CAMERA_LOOK_AT = (0.0, 0.03, 0.08)
+CAMERA_POSITION = (-0.27, -0.2, 0.17)
+CAMERA_LOOK_AT = (0.0, 0.035, 0.085)
 CAMERA_FOV_RAD = 0.75  # 43°
 
 
@@ -52,9 +52,13 @@ class Lab3D:
 
     def __init__(self, server: viser.ViserServer,
                  session_for_client: Callable[[viser.ClientHandle], Session],
-                 rate_hz: float = SCENE_HZ) -> None:
+                 rate_hz: float = SCENE_HZ,
+                 panel_hooks: list[Callable[[viser.ClientHandle, Session], None]] | None = None,
+                 ) -> None:
         self.server = server
         self.session_for_client = session_for_client
+        # Extra folders added below each client's panel (e.g. the serial robot's).
+        self.panel_hooks = list(panel_hooks or ())
         self.period_s = 1.0 / rate_hz
         self._views: dict[int, ClientView] = {}
         self._lock = threading.Lock()
@@ -114,6 +118,11 @@ class Lab3D:
         with client.atomic():
             scene.update(st, params.bike, params.motor.max_torque_nm)
         panel = Panel(client, session)
+        for hook in self.panel_hooks:
+            try:
+                hook(client, session)
+            except Exception:  # an extra folder must never cost the learner the panel
+                log.exception("panel hook failed for client %s", client.client_id)
         with self._lock:
             self._views[client.client_id] = ClientView(client, session, scene, panel)
             if session.id not in self._watched:

@@ -38,6 +38,9 @@ class SessionRegistry:
         self.locked: frozenset[str] = frozenset()
         self.challenge = ""
         self.live_connections: dict[str, int] = {}
+        # Sessions found by id only (a real robot on a serial link): not stepped by the
+        # loop, not listed or reaped, never a visitor's own bike.
+        self._attached: dict[str, object] = {}
 
     def all(self) -> list[Session]:
         with self._lock:
@@ -51,7 +54,7 @@ class SessionRegistry:
         if session_id is None:
             return None
         with self._lock:
-            s = self._sessions.get(session_id)
+            s = self._sessions.get(session_id) or self._attached.get(session_id)
         if s is not None:
             s.last_seen = time.monotonic()
         return s
@@ -72,7 +75,21 @@ class SessionRegistry:
         """The session a browser or API caller drives."""
         if self.mode == "shared":
             return self.main
-        return self.get(session_id) or self.create()
+        s = self.get(session_id)
+        if s is None or session_id in self._attached:
+            return self.create()
+        return s
+
+    def attach(self, session) -> None:
+        """Make ``session`` (e.g. the real robot) reachable by its id, for operators' views."""
+        with self._lock:
+            if session.id in self._sessions:
+                raise ValueError(f"a session {session.id!r} already exists")
+            self._attached[session.id] = session
+
+    def detach(self, session_id: str) -> bool:
+        with self._lock:
+            return self._attached.pop(session_id, None) is not None
 
     def remove(self, session_id: str) -> bool:
         if session_id == "main":

@@ -32,6 +32,9 @@ from app.lab3d import Lab3D
 from app.loop import RealTimeLoop
 from app.params import LabParams
 from app.registry import CapacityError, SessionRegistry
+from app.robot_api import router as robot_router
+from app.robot_panel import add_robot_folder
+from app.robot_session import RobotSession
 from app.session import Session
 from app.settings import Settings
 from app.teacher import router as teacher_router
@@ -55,6 +58,7 @@ class Lab:
         self.registry = SessionRegistry(params, mode=st.mode, cap=st.max_sessions,
                                         idle_s=st.idle_timeout_s)
         self.loop = RealTimeLoop(self.registry.all)
+        self.robot = RobotSession(self.registry)  # a real robot on a serial port, if any
         self.viser_port_wanted = st.viser_port
         self.viser: viser.ViserServer | None = None
         self.lab3d: Lab3D | None = None
@@ -70,7 +74,8 @@ class Lab:
         self.viser = viser.ViserServer(host="127.0.0.1", port=port, label="Bike Lab",
                                        verbose=False)
         self.viser_port = self.viser.get_port()
-        self.lab3d = Lab3D(self.viser, self.session_for_viser_client)
+        self.lab3d = Lab3D(self.viser, self.session_for_viser_client, panel_hooks=[
+            lambda client, session: add_robot_folder(client, session, self.robot)])
         self.lab3d.start()
         self.loop.start()
         self._reaper_stop.clear()
@@ -82,6 +87,7 @@ class Lab:
         if self._reaper is not None:
             self._reaper.join(5)
         self.loop.stop()
+        self.robot.disconnect()
         if self.lab3d is not None:
             self.lab3d.stop()
         if self.viser is not None:
@@ -145,6 +151,8 @@ def create_app(lab: Lab) -> FastAPI:
     app.state.started = lab.started
     include_routers(app)
     app.include_router(teacher_router)
+    app.state.robot = lab.robot
+    app.include_router(robot_router)
 
     @app.middleware("http")
     async def same_origin_only(request: Request, call_next):
