@@ -141,8 +141,12 @@ def test_passthrough_watchdog_stops_the_wheel(bot, client):
     assert wait_for(lambda: client.raw[-1].flags & 2, timeout_s=1.0)
     assert client.raw[-1].pwm == 0
     assert any(e.what == "WDT" for e in client.events)
-    client.command(0, 1, 50)  # the host is back
-    assert wait_for(lambda: client.raw[-1].pwm == 50 and client.raw[-1].in2 == 1)
+    # The host is back, commanding every cycle again: the wheel follows.
+    def back() -> bool:
+        client.command(0, 1, 50)
+        time.sleep(0.005)
+        return client.raw[-1].pwm == 50 and client.raw[-1].in2 == 1
+    assert wait_for(back)
 
 
 def test_stop_is_always_accepted(bot, client):
