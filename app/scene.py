@@ -33,7 +33,7 @@ PCB_PURPLE = (120, 60, 160)
 L298_RED = (190, 40, 40)
 HEATSINK = (30, 30, 30)
 MARK = (250, 190, 40)
-PUSH_COLOR = (230, 120, 20)
+PUSH_COLOR = (225, 60, 30)
 TORQUE_COLOR = (200, 40, 160)
 TRUE_UP = (40, 150, 70)
 EST_UP = (240, 150, 0)
@@ -148,8 +148,8 @@ class BikeScene:
     def _build_overlays(self, bike: BikeParams) -> None:
         s = self.scene
         self.push_arrow = s.add_arrows("/push", np.zeros((1, 2, 3)), PUSH_COLOR,
-                                       shaft_radius=0.003, head_radius=0.008,
-                                       head_length=0.015, visible=False)
+                                       shaft_radius=0.002, head_radius=0.005,
+                                       head_length=0.012, visible=False)
         self.push_label = s.add_label("/push/label", "push", visible=False,
                                       anchor="bottom-center", font_screen_scale=0.8)
         self.torque_arc = s.add_line_segments(
@@ -158,12 +158,13 @@ class BikeScene:
         self.torque_head = s.add_arrows(
             "/bike/torque_arc/head", np.zeros((1, 2, 3)), TORQUE_COLOR, shaft_radius=0.0015,
             head_radius=0.006, head_length=0.012)
-        for name, color, text, anchor in (("true_up", TRUE_UP, "true up", "bottom-right"),
-                                          ("est_up", EST_UP, "estimate", "bottom-left")):
+        for name, color, text, anchor in (("true_up", TRUE_UP, "true up", "bottom-center"),
+                                          ("est_up", EST_UP, "estimate", "center-left")):
             node = s.add_frame(f"/{name}", show_axes=False, position=(UP_ARROW_X_M, 0.0, 0.0))
             s.add_arrows(f"/{name}/arrow", np.array([[[0, 0, 0], [0, 0, UP_ARROW_M]]]), color,
                          shaft_radius=0.0015, head_radius=0.005, head_length=0.012)
-            s.add_label(f"/{name}/label", text, position=(0.0, 0.0, UP_ARROW_M + 0.004),
+            tip = UP_ARROW_M + (0.006 if name == "true_up" else -0.012)
+            s.add_label(f"/{name}/label", text, position=(0.0, 0.0, tip),
                         anchor=anchor, font_screen_scale=0.75)
             setattr(self, name, node)
         self.status = s.add_label("/status", "", position=(0.0, 0.0, 0.2),
@@ -213,7 +214,7 @@ class BikeScene:
         if visible:
             h = bike.wheel_axle_height_m
             lean = math.radians(st.lean_deg)
-            tip = np.array([0.02, h * math.sin(lean), h * math.cos(lean)])
+            tip = np.array([DISC_X_M - 0.03, h * math.sin(lean), h * math.cos(lean)])
             sign = 1.0 if self._push_force > 0 else -1.0
             length = min(0.03 + 0.004 * abs(self._push_force), 0.12)
             start = tip - np.array([0.0, sign * (length + 0.065), 0.0])
