@@ -60,6 +60,10 @@ class Lab3D:
         # Extra folders added below each client's panel (e.g. the serial robot's).
         self.panel_hooks = list(panel_hooks or ())
         self.period_s = 1.0 / rate_hz
+        self.max_rate_hz = rate_hz
+        # The real-time loop's statistics, shown in every panel (set by the server).
+        self.loop_stats: Callable[[], object] | None = None
+        self._loop_text = ""
         self._views: dict[int, ClientView] = {}
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -156,12 +160,11 @@ class Lab3D:
 
     # ---- the display thread -----------------------------------------------------------
     def _run(self) -> None:
-        period = self.period_s
         clock = time.perf_counter
         deadline = clock()
         tick = 0
         while not self._stop.is_set():
-            deadline += period
+            deadline += self.period_s  # read each tick: the server lowers it under load
             self._tick(tick)
             tick += 1
             delay = deadline - clock()
@@ -170,8 +173,29 @@ class Lab3D:
                 delay = 0.001
             self._stop.wait(delay)
 
+    @property
+    def rate_hz(self) -> float:
+        return 1.0 / self.period_s
+
+    def set_rate_hz(self, hz: float) -> None:
+        """Change the scene's update rate (the server lowers it before a bike falls behind)."""
+        self.period_s = 1.0 / max(1.0, min(hz, self.max_rate_hz))
+
+    def _loop_line(self) -> str:
+        if self.loop_stats is None:
+            return ""
+        st = self.loop_stats()
+        return (f"Loop {st.achieved_hz:.0f} Hz of {st.tick_hz:.0f}, p99 period error "
+                f"{st.p99_period_error_ms:.2f} ms, {st.overruns} overruns; scene "
+                f"{self.rate_hz:.0f} Hz")
+
     def _tick(self, tick: int) -> None:
         states: dict[str, SessionState] = {}
+        if tick % PANEL_EVERY == 0:
+            try:
+                self._loop_text = self._loop_line()
+            except Exception:
+                self._loop_text = ""
         for view in self.views:
             try:
                 key = view.session.id
@@ -183,7 +207,7 @@ class Lab3D:
                     view.scene.update(st, params.bike, params.motor.max_torque_nm,
                                       last_push=self._pushes.get(key))
                 if tick % PANEL_EVERY == 0:
-                    view.panel.refresh(st)
+                    view.panel.refresh(st, loop_text=self._loop_text)
                 view.failures = 0
             except Exception:  # one broken view must not freeze the others
                 view.failures += 1

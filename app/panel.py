@@ -164,6 +164,12 @@ def bridge_table(switches: tuple[int, int, int, int], bridge: str, in1: int, in2
     return "\n".join(lines)
 
 
+def set_text(handle, text: str) -> None:
+    """Send a markdown's content only when it changed (every send costs every client)."""
+    if handle.content != text:
+        handle.content = text
+
+
 def status_markdown(st: SessionState) -> str:
     if st.fallen:
         head = "**FALLEN**: press Reset to stand it up"
@@ -201,6 +207,7 @@ class Panel:
         gui = self.gui
         self.status = gui.add_markdown("")
         self.error = gui.add_markdown("")
+        self.challenge = gui.add_markdown("")
         tabs = gui.add_tab_group()
         with tabs.add_tab("Lab", viser.Icon.BIKE):
             self._build_simulation()
@@ -306,6 +313,7 @@ class Panel:
                 "Reset", hint="Stand the bike up and reboot its brain (gyro re-calibrated).")
             self.reset_button.on_click(self._guard(
                 lambda e: s.reset(float(self.reset_lean.value))))
+            self.loop_line = gui.add_markdown("")
 
     def _guard(self, fn: Callable) -> Callable:
         """Run a button's action; show a refusal instead of raising into viser."""
@@ -478,10 +486,13 @@ class Panel:
     def _mgl(self, params: LabParams | None = None) -> float:
         return (params or self.session.params).derived()["min_kp_nm_rad"]
 
-    def refresh(self, st: SessionState, force: bool = False) -> None:
+    def refresh(self, st: SessionState, force: bool = False, loop_text: str = "") -> None:
         """Readouts and plots from a snapshot; controls follow a parameter change."""
-        self.status.content = status_markdown(st)
-        self.bridge.content = bridge_table(st.switches, st.bridge, st.in1, st.in2, st.pwm_duty)
+        set_text(self.status, status_markdown(st))
+        set_text(self.bridge, bridge_table(st.switches, st.bridge, st.in1, st.in2, st.pwm_duty))
+        challenge = getattr(self.session, "challenge", "")
+        set_text(self.challenge, f"**Challenge from your teacher:** {challenge}" if challenge else "")
+        set_text(self.loop_line, f"<small>{loop_text}</small>" if loop_text else "")
         if force or self._dirty or st.params_version != self._synced_version:
             self._sync_controls(st.params_version)
         self._sync(self.speed, st.speed)

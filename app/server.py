@@ -94,8 +94,30 @@ class Lab:
             self.viser.stop()
 
     def _reap(self) -> None:
-        while not self._reaper_stop.wait(min(30.0, self.settings.idle_timeout_s / 4)):
-            self.registry.reap()
+        """Once a second: keep the bikes in real time first, reap idle sessions now and then."""
+        last_reap = time.monotonic()
+        last_overruns = self.loop.overruns
+        while not self._reaper_stop.wait(1.0):
+            overruns = self.loop.overruns
+            self.govern(overruns - last_overruns, self.loop.stats().busy_fraction)
+            last_overruns = overruns
+            if time.monotonic() - last_reap > min(30.0, self.settings.idle_timeout_s / 4):
+                self.registry.reap()
+                last_reap = time.monotonic()
+
+    def govern(self, new_overruns: int, busy_fraction: float) -> None:
+        """Under overload, slow the 3D scenes before any bike falls behind real time.
+
+        Overruns in the last second, or a loop busy most of its period, cut the scene rate
+        by a quarter (down to 5 Hz); a calm second gives back 2 Hz up to the full rate.
+        """
+        if self.lab3d is None:
+            return
+        rate = self.lab3d.rate_hz
+        if new_overruns > 0 or busy_fraction > 0.6:
+            self.lab3d.set_rate_hz(max(5.0, rate * 0.75))
+        elif busy_fraction < 0.4:
+            self.lab3d.set_rate_hz(rate + 2.0)
 
     def session_for_viser_client(self, client: viser.ClientHandle) -> SessionView:
         """The bike a 3D client shows, from the path the relay opened it with."""

@@ -204,3 +204,17 @@ def test_serve_refuses_to_start_on_a_public_bind_with_the_default_token():
                        env=env, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2
     assert "refusing" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_overload_slows_the_scenes_before_the_bikes(server_factory):
+    srv = server_factory()
+    lab3d = srv.lab.lab3d
+    full = lab3d.rate_hz
+    srv.lab.govern(new_overruns=3, busy_fraction=0.2)
+    assert lab3d.rate_hz == pytest.approx(0.75 * full)
+    for _ in range(20):
+        srv.lab.govern(new_overruns=1, busy_fraction=0.9)
+    assert lab3d.rate_hz == pytest.approx(5.0)
+    for _ in range(40):
+        srv.lab.govern(new_overruns=0, busy_fraction=0.1)
+    assert lab3d.rate_hz == pytest.approx(full)
