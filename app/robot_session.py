@@ -157,6 +157,7 @@ class RobotSession:
         self.last_error = ""
         self.link_losses = 0
         self.reconnects = 0
+        self.events: deque[str] = deque(maxlen=50)  # the link's history, for the status
         self._host: dict[str, Any] = {}  # passthrough: estimator/controller for our brain
         self.brain: Brain | None = None
         self._stop = threading.Event()
@@ -250,7 +251,7 @@ class RobotSession:
             client.on_raw = client.on_telemetry = None
             client.close()
 
-    def _install(self, client: RobotClient) -> None:
+    def _install(self, client: RobotClient, reconnect: bool = False) -> None:
         """A fresh connection: its values, the chosen mode, the display callbacks."""
         self.client = client
         with self.lock:  # robot time goes on across a reconnection
@@ -259,7 +260,10 @@ class RobotSession:
         self._enter_mode(self.mode)
         with self.lock:
             self._sync_params()
+        if reconnect:
+            self.reconnects += 1
         self.link, self.last_error = "connected", ""
+        self._log(self.status_text())
         self._status_changed()
 
     def _supervise(self) -> None:
@@ -288,19 +292,19 @@ class RobotSession:
                 client.close()
                 return
             try:
-                self._install(client)
+                self._install(client, reconnect=True)
             except RobotError as exc:
                 self._drop_client()
                 self.last_error = str(exc)
                 self._status_changed()
                 continue
-            self.reconnects += 1
         self._refresh_views()
 
     def _lost(self, reason: str) -> None:
         self._drop_client()
         self.link, self.last_error = "lost", reason
         self.link_losses += 1
+        self._log(f"link lost: {reason}")
         self._status_changed()
 
     def _enter_mode(self, mode: str) -> None:
@@ -680,6 +684,7 @@ class RobotSession:
             "connected": self.connected, "link": self.link, "status": self.status_text(),
             "url": self.url, "mode": self.mode, "last_error": self.last_error,
             "link_losses": self.link_losses, "reconnects": self.reconnects,
+            "events": list(self.events)[-10:],
             "firmware": ready.firmware if ready else None,
             "schema": ready.schema if ready else None,
             "schema_matches": client.schema_matches if client is not None else None,
@@ -694,6 +699,9 @@ class RobotSession:
         }
 
     # ---- listeners and the panel's status lines -------------------------------------------
+    def _log(self, text: str) -> None:
+        self.events.append(f"{time.strftime('%H:%M:%S')} {text}")
+
     def _notify(self) -> None:
         for fn in list(self.listeners):
             try:

@@ -1,0 +1,227 @@
+"""The dashboard's side of the serial robot, against fakebot on real pseudo-terminals and
+TCP sockets and a real server: write semantics, link loss and reconnection, passthrough
+balancing in real time, gains as a file, and who may touch the port."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import httpx
+import pytest
+
+from app import protocol as proto
+from app.fakebot import FakeBot
+from app.params import ParamError
+from app.robot_session import ROBOT_ID, RobotWriteError
+
+KP = "controller.kp_nm_rad"
+TOKEN = "robot-token-0123456789"
+
+
+def wait_for(cond, timeout_s=5.0, every_s=0.05):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(every_s)
+    return False
+
+
+@pytest.fixture
+def robot_server(live_server):
+    """The module's server, with its robot disconnected again after each test."""
+    yield live_server
+    live_server.lab.robot.disconnect()
+
+
+def connect(srv, url, mode="tune"):
+    r = httpx.post(f"{srv.url}/api/robot/connect", json={"url": url, "mode": mode}, timeout=15)
+    assert r.status_code == 200, r.text
+    return r.json()
+
+
+def status(srv):
+    return httpx.get(f"{srv.url}/api/robot", timeout=5).json()
+
+
+def test_write_shows_the_echoed_value_and_a_nak_changes_nothing(robot_server):
+    srv = robot_server
+    with FakeBot(transport="pty", boot_s=0.1) as bot:
+        st = connect(srv, bot.url)
+        assert st["connected"] and st["mode"] == "tune" and st["schema_matches"]
+        assert st["status"] == f"connected (tune) to {bot.url}"
+        robot = srv.lab.robot
+        assert srv.lab.registry.get(ROBOT_ID) is robot  # /lab/?session=robot finds it
+
+        r = httpx.post(f"{srv.url}/api/robot/set", json={"name": KP, "value": 3.123456789})
+        assert r.status_code == 200, r.text
+        echoed = r.json()["value"]
+        assert echoed == "3.12346" == bot.robot._wire_value(bot.robot.index[KP])
+        assert status(srv)["values"][KP]["value"] == echoed
+        assert robot.params.controller.kp_nm_rad == float(echoed)
+
+        version = robot.params_version
+        r = httpx.post(f"{srv.url}/api/robot/set", json={"name": KP, "value": 11})
+        assert r.status_code == 422
+        d = r.json()["detail"][0]
+        assert (d["reason"], d["lo"], d["hi"], d["unit"], d["value"]) == (
+            "range", "0", "10", "N·m/rad", echoed)
+        assert "0 to 10" in d["msg"]
+        assert status(srv)["values"][KP]["value"] == echoed
+        assert robot.params.controller.kp_nm_rad == float(echoed)
+        assert robot.params_version == version
+
+        r = httpx.post(f"{srv.url}/api/robot/set",
+                       json={"name": "safety.tilt_cutoff_deg", "value": 1.5})
+        assert r.status_code == 422 and r.json()["detail"][0]["reason"] == "conflict"
+        r = httpx.post(f"{srv.url}/api/robot/set", json={"name": "no.such", "value": 1})
+        assert r.status_code == 422 and r.json()["detail"][0]["reason"] == "unknown"
+
+        # The panel's path: update_params, refused with a message, nothing changed.
+        with pytest.raises(ParamError):  # the schema's bounds: nothing is sent
+            robot.update_params({"controller": {"kp_nm_rad": 11.0}})
+        with pytest.raises(RobotWriteError, match="pid_wheel"):  # the firmware has no LQR
+            robot.update_params({"controller": {"kind": "lqr"}})
+        with pytest.raises(ValueError, match=r"does not hold bike\.frame_mass_kg"):
+            robot.update_params({"bike": {"frame_mass_kg": 0.5}})
+        with pytest.raises(ValueError, match="cannot be pushed"):
+            robot.push(0.03)
+        assert robot.params.controller.kind == bot.robot.values["controller.kind"]
+        assert bot.robot.values[KP] == proto.quantize(float(echoed))
+        robot.update_params({"controller": {"kp_nm_rad": 2.5}})
+        assert bot.robot.values[KP] == 2.5 and robot.params.controller.kp_nm_rad == 2.5
+
+        # The robot's telemetry drives the same state every display reads.
+        assert wait_for(lambda: robot.state().t_s > 0.5)
+        r = httpx.get(f"{srv.url}/api/state", cookies={"bikelab_session": ROBOT_ID})
+        assert r.json()["session_id"] == ROBOT_ID and "real robot" in r.json()["status"]
+        assert len(robot.history(5.0)) > 10
+
+        r = httpx.post(f"{srv.url}/api/robot/connect", json={"url": bot.url})
+        assert r.status_code == 409  # one robot at a time: the link stays up
+        assert status(srv)["connected"]
+
+
+def test_gains_export_and_restore(robot_server):
+    srv = robot_server
+    with FakeBot(transport="tcp", boot_s=0.1) as bot:
+        connect(srv, bot.url)
+        text = httpx.get(f"{srv.url}/api/robot/gains.txt").text
+        assert f"{KP} = {status(srv)['values'][KP]['value']}  # 0 to 10 N·m/rad" in text
+        before = bot.robot.values[KP]
+        httpx.post(f"{srv.url}/api/robot/set", json={"name": KP, "value": 4.5})
+        httpx.post(f"{srv.url}/api/robot/set", json={"name": "safety.rearm_deg", "value": 5})
+        assert bot.robot.values[KP] == 4.5
+
+        bad = text.replace(f"{KP} = ", f"{KP} = 99 #")
+        r = httpx.post(f"{srv.url}/api/robot/gains", content=bad,
+                       headers={"content-type": "text/plain"})
+        assert r.status_code == 422 and "outside 0 to 10" in r.text
+        assert bot.robot.values[KP] == 4.5  # a bad line: nothing written
+
+        r = httpx.post(f"{srv.url}/api/robot/gains", content=text,
+                       headers={"content-type": "text/plain"})
+        assert r.status_code == 200, r.text
+        assert set(r.json()["written"]) == {KP, "safety.rearm_deg"}
+        assert bot.robot.values[KP] == proto.quantize(before)
+        assert httpx.post(f"{srv.url}/api/robot/save").json() == {"saved": True}
+
+
+def test_link_loss_is_shown_and_the_link_comes_back(robot_server):
+    srv = robot_server
+    bot = FakeBot(transport="tcp", boot_s=0.1).start()
+    port = bot.link.port
+    try:
+        connect(srv, bot.url)
+        robot = srv.lab.robot
+        assert wait_for(lambda: robot.state().t_s > 0.3)
+        bot.stop()  # the emulator vanishes mid-stream
+        t_main = srv.session.state().t_s
+        assert wait_for(lambda: status(srv)["link"] == "lost", timeout_s=6)
+        st = status(srv)
+        assert st["status"].startswith("link lost, retrying") and not st["connected"]
+        assert "link lost" in robot.state().status
+        time.sleep(1.5)  # still lost, still retrying; the simulated bike runs on
+        assert status(srv)["link"] == "lost"
+        assert srv.session.state().t_s > t_main + 1.0
+
+        bot = FakeBot(transport="tcp", port=port, boot_s=0.1).start()  # it comes back
+        assert wait_for(lambda: status(srv)["connected"], timeout_s=8)
+        st = status(srv)
+        assert st["reconnects"] >= 1 and st["link_losses"] >= 1 and st["mode"] == "tune", st
+        assert st["events"][-1].endswith(f"connected (tune) to {bot.url}")
+        t0 = robot.state().t_s
+        assert wait_for(lambda: robot.state().t_s > t0 + 0.3)  # telemetry flows again
+    finally:
+        bot.stop()
+
+
+def test_passthrough_balances_the_robot_over_a_pty(robot_server):
+    srv = robot_server
+    with FakeBot(transport="pty", boot_s=0.1, lean_deg=1.0) as bot:
+        st = connect(srv, bot.url, mode="pass")
+        assert st["mode"] == "pass" and bot.robot.mode == "pass"
+        robot = srv.lab.robot
+        cycles0 = bot.cycles
+        leans = []
+        end = time.monotonic() + 6.0
+        while time.monotonic() < end:
+            leans.append(math.degrees(bot.robot.plant.state().lean_rad))
+            time.sleep(0.05)
+        cycles = bot.cycles - cycles0
+        p = status(srv)["passthrough"]
+        assert not bot.robot.plant.world.fallen
+        assert max(abs(x) for x in leans[40:]) < 3.0  # upright after the first 2 s
+        assert bot.robot.counters.wdt == 0 and p["watchdog_trips"] == 0
+        assert p["raw_frames"] >= 0.95 * cycles  # RAW at 200 Hz reached the server
+        assert p["commands"] >= p["raw_frames"] - 2  # and (nearly) every one was answered
+        assert p["cycle_ms_median"] < 5.0
+        # The estimator and controller are the server's: any of the lab's runs here.
+        robot.update_params({"controller": {"kind": "lqr"}, "estimator": {"kind": "dcm"}})
+        assert robot.params.controller.kind == "lqr" and bot.robot.values[
+            "controller.kind"] != "lqr"
+        time.sleep(2.0)
+        assert not bot.robot.plant.world.fallen and bot.robot.counters.wdt == 0
+        assert abs(math.degrees(bot.robot.plant.state().lean_rad)) < 3.0
+
+        r = httpx.post(f"{srv.url}/api/robot/mode", json={"mode": "tune"})
+        assert r.status_code == 200 and bot.robot.mode == "tune"
+        assert robot.params.controller.kind == bot.robot.values["controller.kind"]
+        r = httpx.post(f"{srv.url}/api/robot/mode", json={"mode": "fly"})
+        assert r.status_code == 422
+
+
+def test_bad_urls_get_a_clear_answer(robot_server):
+    srv = robot_server
+    for url, code in (("http://example.com", 422), ("socket://127.0.0.1:99999", 422),
+                      ("rm -rf /", 422), ("/dev/no-such-robot", 502),
+                      ("socket://127.0.0.1:1", 502)):
+        r = httpx.post(f"{srv.url}/api/robot/connect", json={"url": url}, timeout=10)
+        assert r.status_code == code, (url, r.text)
+        assert "Traceback" not in r.text and r.json()["detail"][0]["msg"]
+    assert status(srv)["link"] == "disconnected"
+    r = httpx.post(f"{srv.url}/api/robot/set", json={"name": KP, "value": 1})
+    assert r.status_code == 409 and "no robot" in r.text
+    assert isinstance(httpx.get(f"{srv.url}/api/robot/ports").json(), list)
+
+
+def test_the_serial_port_is_the_operators(server_factory):
+    srv = server_factory(trust_loopback=False, token=TOKEN)
+    routes = [("post", "/api/robot/connect", {"url": "socket://127.0.0.1:1"}),
+              ("get", "/api/robot", None), ("get", "/api/robot/ports", None),
+              ("post", "/api/robot/set", {"name": KP, "value": 1}),
+              ("post", "/api/robot/mode", {"mode": "pass"}), ("post", "/api/robot/save", None),
+              ("post", "/api/robot/disconnect", None), ("get", "/api/robot/gains.txt", None)]
+    for method, path, body in routes:
+        kw = {"json": body} if body is not None else {}
+        assert httpx.request(method, srv.url + path, **kw).status_code == 401, path
+        wrong = {"Authorization": "Bearer not-the-token"}
+        assert httpx.request(method, srv.url + path, headers=wrong, **kw).status_code == 403
+    r = httpx.post(f"{srv.url}/api/robot/connect", json={"url": "http://x"},
+                   headers={"Authorization": f"Bearer {TOKEN}"})
+    assert r.status_code == 422
+    # A student who names the robot's session id cannot change it either.
+    robot = srv.lab.robot
+    with pytest.raises(ValueError, match="operator"):
+        robot.update_params({"controller": {"kp_nm_rad": 3.0}}, operator=False)
