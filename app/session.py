@@ -38,6 +38,7 @@ COLUMNS = (
 HISTORY_S = 60.0
 SPEED_MIN, SPEED_MAX = 0.1, 1.0
 BODY_SECTIONS = ("bike", "motor", "sensors", "physics")
+_DEG = 180.0 / math.pi
 
 
 @dataclass
@@ -290,13 +291,14 @@ class Session:
 
     # ---- internals ------------------------------------------------------------------
     def _record(self) -> None:
-        r = self.bike.record()
-        push = self.bike.plant.world.push_force_n
+        t, lean, rate, wheel, current, torque, in1, in2, pwm, push, fallen = (
+            self.bike.plant.readout())
+        b = self.bike.brain
+        deg = _DEG
         self.telemetry.append((
-            r.t_s, r.lean_deg, r.lean_est_deg, math.degrees(self.bike.brain.gravity_lean_rad),
-            r.lean_rate_deg_s, r.wheel_speed_rad_s, r.wheel_speed_est_rad_s, r.pwm_duty,
-            r.in1, r.in2, r.motor_current_a, r.motor_torque_nm, r.torque_demand_nm, push,
-            float(r.armed), float(r.fallen),
+            t, lean * deg, b.lean_rad * deg, b.gravity_lean_rad * deg, rate * deg, wheel,
+            b.wheel_speed_rad_s, pwm, in1, in2, current, torque, b.torque_demand_nm, push,
+            1.0 if b.armed else 0.0, 1.0 if fallen else 0.0,
         ))
 
     def _install(self, new: LabParams) -> None:

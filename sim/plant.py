@@ -180,6 +180,16 @@ class SimPlant:
             fallen=w.fallen,
         )
 
+    def readout(self) -> tuple:
+        """The state as a plain tuple, cheaply, for telemetry recorded every period:
+        (t_s, lean_rad, lean_rate_rad_s, wheel_speed_rad_s, motor_current_a,
+        motor_torque_nm, in1, in2, pwm, push_force_n, fallen)."""
+        w = self.world
+        lean, rate = w.angle_and_rate()
+        in1, in2, pwm = self._pins
+        return (self.t_s, lean, rate, w.wheel_abs_speed_rad_s - rate, self.motor.current_a,
+                self._torque, in1, in2, pwm, w.push_force_n, w.fallen)
+
     @property
     def lean_deg(self) -> float:
         return math.degrees(self.world.lean_rad)
