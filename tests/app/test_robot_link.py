@@ -225,3 +225,35 @@ def test_the_serial_port_is_the_operators(server_factory):
     robot = srv.lab.robot
     with pytest.raises(ValueError, match="operator"):
         robot.update_params({"controller": {"kp_nm_rad": 3.0}}, operator=False)
+
+
+def test_the_lab_mirrors_the_robot_and_its_panel_writes_through_ack(robot_server):
+    from viser_client import Probe
+
+    srv = robot_server
+    with FakeBot(transport="pty", boot_s=0.1) as bot:
+        connect(srv, bot.url)
+        probe = Probe(f"ws://127.0.0.1:{srv.port}/lab?session={ROBOT_ID}")
+        try:
+            kp = probe.wait_for(lambda _: _try(lambda: probe.gui("Kp")))
+            probe.wait_for(lambda _: any("connected (tune)" in c
+                                         for c in probe.markdown_contents()), timeout=5)
+            probe.set_value(kp["uuid"], 3.3)  # a slider: a SET, applied with its ACK
+            assert wait_for(lambda: bot.robot.values[KP] == proto.quantize(3.3))
+            assert wait_for(lambda: srv.lab.robot.params.controller.kp_nm_rad == 3.3)
+            kind = probe.gui("Controller", "GuiDropdownMessage")
+            probe.set_value(kind["uuid"], "lqr")  # the firmware has no LQR: a NAK
+            probe.wait_for(lambda _: any("Not applied" in c and "refused" in c
+                                         for c in probe.markdown_contents()), timeout=5)
+            assert bot.robot.values["controller.kind"] == "pid_wheel"
+            probe.wait_for(lambda _: any("real robot" in c or "BALANCING" in c
+                                         for c in probe.markdown_contents()), timeout=5)
+        finally:
+            probe.close()
+
+
+def _try(fn):
+    try:
+        return fn()
+    except KeyError:
+        return None
