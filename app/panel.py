@@ -25,6 +25,7 @@ import viser
 from app import experiments
 from app.params import FieldInfo, LabParams, ParamError, fields, flatten, unflatten
 from app.session import COLUMNS, Session, SessionState
+from app.wiring import lqr_design
 
 PLOT_SECONDS = 10.0
 PLOT_POINTS = 300
@@ -223,6 +224,11 @@ class Panel:
                     for name in self.infos:
                         if name.startswith("controller.lqr_"):
                             self._add_field(name)
+                    self.lqr_text = gui.add_markdown("")
+                    self.lqr_copy = gui.add_button(
+                        "Use the LQR gains as Kp, Kd, Kw",
+                        hint="Copy the optimal gains into the PID-plus-wheel controller.")
+                    self.lqr_copy.on_click(self._guard(self._on_copy_lqr))
             self._build_plots()
             with gui.add_folder("H-bridge (L298)", expand_by_default=False):
                 self.bridge = gui.add_markdown("")
@@ -507,8 +513,29 @@ class Panel:
         handle.value = value  # our own write: the callback sees client None and skips
         return True
 
+    def _on_copy_lqr(self, event) -> None:
+        k1, k2, k3 = lqr_design(self.session.params)["gains"]
+        self.session.update_params({"controller": {
+            "kind": "pid_wheel", "kp_nm_rad": round(k1, 3), "kd_nm_s_rad": round(k2, 4),
+            "kw_nm_s_rad": round(k3, 5), "ki_nm_rad_s": 0.0}})
+
+    def _show_lqr(self, params: LabParams) -> None:
+        try:
+            design = lqr_design(params)
+        except Exception as exc:  # scipy could not solve: say so rather than go quiet
+            set_text(self.lqr_text, f"No LQR solution for these weights: {exc}")
+            return
+        k1, k2, k3 = design["gains"]
+        poles = ", ".join(f"{z.real:.1f}" + (f"{z.imag:+.1f}j" if abs(z.imag) > 1e-6 else "")
+                          for z in design["poles"])
+        set_text(self.lqr_text,
+                 f"τ = **{k1:.3f}**·θ + **{k2:.4f}**·θ̇ + **{k3:.5f}**·φ̇  \n"
+                 f"closed-loop poles: {poles} rad/s (open loop: ±"
+                 f"{params.derived()['unstable_pole_rad_s']:.1f})")
+
     def _sync_controls(self, version: int) -> None:
         params = self.session.params
+        self._show_lqr(params)
         flat = flatten(params.model_dump())
         done = True
         with self._lock:

@@ -17,7 +17,7 @@ from app.params import LabParams
 from control.brain import Brain, BrainConfig
 from control.calibration import Calibration, gyro_still
 from control.driver import MotorConstants
-from control.lqr import bryson, lqr
+from control.lqr import bryson, closed_loop_poles, lqr
 from sim.plant import SimPlant
 from sim.reference import linear_model
 
@@ -37,6 +37,14 @@ def lqr_gains(p: LabParams) -> tuple[float, float, float]:
                    c.lqr_max_wheel_speed_rad_s], c.lqr_max_torque_nm)
     k = -lqr(a, b, q, r)[0]
     return (float(k[0]), float(k[1]), float(k[2]))
+
+
+def lqr_design(p: LabParams) -> dict:
+    """The LQR gains for these parameters and the closed-loop poles they give."""
+    a, b = linear_model(p.bike)
+    gains = lqr_gains(p)
+    poles = closed_loop_poles(a, b, -np.array([gains]))
+    return {"gains": gains, "poles": [complex(z) for z in poles]}
 
 
 def brain_config(p: LabParams, calibration: Calibration) -> BrainConfig:

@@ -79,3 +79,14 @@ def test_different_seeds_give_different_trajectories():
     # ...in the sensed quantities, not just by a hair somewhere.
     lean_est = Record.CSV_COLUMNS.index("lean_est_deg")
     assert sum(x[lean_est] != y[lean_est] for x, y in zip(a, b, strict=True)) > 500
+
+
+def test_lqr_design_gives_the_reference_poles_and_the_default_gains_are_it_rounded():
+    from app.wiring import lqr_design
+
+    d = lqr_design(LabParams())
+    poles = sorted(z.real for z in d["poles"])
+    assert poles == pytest.approx([-31.5, -9.55, -1.13], abs=0.1)
+    k1, k2, k3 = d["gains"]
+    c = LabParams().controller
+    assert (c.kp_nm_rad, c.kd_nm_s_rad, c.kw_nm_s_rad) == pytest.approx((k1, k2, k3), rel=0.01)
