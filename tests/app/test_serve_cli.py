@@ -1,0 +1,74 @@
+"""`bikelab serve` as a user runs it: one URL printed, up in seconds, Ctrl-C frees the ports."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import httpx
+
+from app.server import free_port
+
+
+def port_is_free(port: int) -> bool:
+    with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+        return True
+
+
+def test_serve_prints_one_url_comes_up_and_ctrl_c_stops_everything():
+    port, viser_port = free_port(), free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "app.cli", "serve", "--port", str(port), "--viser-port", str(viser_port)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    try:
+        first_line = proc.stdout.readline()
+        assert f"http://127.0.0.1:{port}/" in first_line
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 30:
+            try:
+                if httpx.get(f"http://127.0.0.1:{port}/api/health", timeout=1).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                time.sleep(0.1)
+        started_s = time.monotonic() - t0
+        assert started_s < 30
+        assert httpx.get(f"http://127.0.0.1:{port}/lab/", timeout=5).status_code == 200
+        assert not port_is_free(port) and not port_is_free(viser_port)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=15) in (0, 130)  # 130: stopped by Ctrl-C, as shells report it
+        assert port_is_free(port), "the HTTP port is still taken after Ctrl-C"
+        assert port_is_free(viser_port), "the 3D scene's port is still taken after Ctrl-C"
+        assert "Traceback" not in proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def test_serve_refuses_a_taken_port_in_one_line():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        r = subprocess.run([sys.executable, "-m", "app.cli", "serve", "--port", str(port)],
+                           capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert "cannot listen" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_serve_refuses_bad_flags_in_one_line():
+    for argv in (["--port", "0"], ["--port", "http"], ["--host", "not-an-address"],
+                 ["--mode", "party"], ["--set", "controller.kp_nm_rad=99"]):
+        r = subprocess.run([sys.executable, "-m", "app.cli", "serve", *argv],
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2, argv
+        assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, argv
