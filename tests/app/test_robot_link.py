@@ -4,7 +4,9 @@ balancing in real time, gains as a file, and who may touch the port."""
 
 from __future__ import annotations
 
-import math
+import os
+import subprocess
+import sys
 import time
 
 import httpx
@@ -157,39 +159,55 @@ def test_link_loss_is_shown_and_the_link_comes_back(robot_server):
         bot.stop()
 
 
-def test_passthrough_balances_the_robot_over_a_pty(robot_server):
-    srv = robot_server
-    with FakeBot(transport="pty", boot_s=0.1, lean_deg=1.0) as bot:
-        st = connect(srv, bot.url, mode="pass")
-        assert st["mode"] == "pass" and bot.robot.mode == "pass"
-        robot = srv.lab.robot
-        cycles0 = bot.cycles
-        leans = []
-        end = time.monotonic() + 6.0
-        while time.monotonic() < end:
-            leans.append(math.degrees(bot.robot.plant.state().lean_rad))
-            time.sleep(0.05)
-        cycles = bot.cycles - cycles0
-        p = status(srv)["passthrough"]
-        assert not bot.robot.plant.world.fallen
-        assert max(abs(x) for x in leans[40:]) < 3.0  # upright after the first 2 s
-        assert bot.robot.counters.wdt == 0 and p["watchdog_trips"] == 0
-        assert p["raw_frames"] >= 0.95 * cycles  # RAW at 200 Hz reached the server
-        assert p["commands"] >= p["raw_frames"] - 2  # and (nearly) every one was answered
-        assert p["cycle_ms_median"] < 5.0
-        # The estimator and controller are the server's: any of the lab's runs here.
-        robot.update_params({"controller": {"kind": "lqr"}, "estimator": {"kind": "dcm"}})
-        assert robot.params.controller.kind == "lqr" and bot.robot.values[
-            "controller.kind"] != "lqr"
-        time.sleep(2.0)
-        assert not bot.robot.plant.world.fallen and bot.robot.counters.wdt == 0
-        assert abs(math.degrees(bot.robot.plant.state().lean_rad)) < 3.0
+@pytest.fixture
+def fakebot_process():
+    """``python -m app.fakebot`` on a pseudo-terminal, in a process (and GIL) of its own."""
+    env = {**os.environ, "PYTHONPATH": os.getcwd()}
+    proc = subprocess.Popen([sys.executable, "-m", "app.fakebot", "--boot-s", "0.1",
+                             "--lean", "1"], stdout=subprocess.PIPE, text=True, env=env)
+    try:
+        line = proc.stdout.readline()
+        assert line.startswith("fakebot: serving on /dev/"), line
+        yield line.split()[-1]
+    finally:
+        proc.terminate()
+        proc.wait(10)
 
-        r = httpx.post(f"{srv.url}/api/robot/mode", json={"mode": "tune"})
-        assert r.status_code == 200 and bot.robot.mode == "tune"
-        assert robot.params.controller.kind == bot.robot.values["controller.kind"]
-        r = httpx.post(f"{srv.url}/api/robot/mode", json={"mode": "fly"})
-        assert r.status_code == 422
+
+def test_passthrough_balances_the_robot_over_a_pty(robot_server, fakebot_process):
+    srv = robot_server
+    st = connect(srv, fakebot_process, mode="pass")
+    assert st["mode"] == "pass"
+    robot = srv.lab.robot
+    assert robot.client.heartbeat()["mode"] == "pass"
+    leans = []
+    t0 = time.monotonic()
+    while time.monotonic() < t0 + 6.0:
+        leans.append(robot.state().lean_est_deg)
+        time.sleep(0.05)
+    elapsed = time.monotonic() - t0
+    p = status(srv)["passthrough"]
+    counters = robot.client.counters()  # the robot's own: watchdog trips, tilt cutoffs
+    assert counters["wdt"] == 0 and p["watchdog_trips"] == 0, (counters, p)
+    assert counters["cut"] == 0  # never tilted past the cutoff: it stayed up
+    assert max(abs(x) for x in leans[40:]) < 3.0  # upright after the first 2 s
+    assert p["raw_frames"] >= 0.95 * 200 * elapsed  # RAW at 200 Hz reached the server
+    assert p["commands"] >= p["raw_frames"] - 2  # and (nearly) every one was answered
+    assert p["cycle_ms_median"] < 5.0
+    # The estimator and controller are the server's: any of the lab's runs here.
+    robot.update_params({"controller": {"kind": "lqr"}, "estimator": {"kind": "dcm"}})
+    assert robot.params.controller.kind == "lqr"
+    assert robot.client.values["controller.kind"].text != "lqr"
+    time.sleep(2.0)
+    counters = robot.client.counters()
+    assert counters["wdt"] == 0 and counters["cut"] == 0, counters
+    assert abs(robot.state().lean_est_deg) < 3.0
+
+    r = httpx.post(f"{srv.url}/api/robot/mode", json={"mode": "tune"})
+    assert r.status_code == 200 and robot.client.heartbeat()["mode"] == "tune"
+    assert robot.params.controller.kind == robot.client.values["controller.kind"].text
+    r = httpx.post(f"{srv.url}/api/robot/mode", json={"mode": "fly"})
+    assert r.status_code == 422
 
 
 def test_bad_urls_get_a_clear_answer(robot_server):
