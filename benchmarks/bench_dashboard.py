@@ -231,9 +231,11 @@ def bench_rates(srv: Server, seconds: float) -> None:
     try:
         probe.wait_for(lambda _: probe.lean_deg() is not None, timeout=30)
         time.sleep(1.0)  # past the scene and panel being sent
+        overruns0 = httpx.get(f"{srv.url}/api/health").json()["loop"]["overruns"]
         t0 = time.monotonic()
         time.sleep(seconds)
         t1 = time.monotonic()
+        overruns = int(httpx.get(f"{srv.url}/api/health").json()["loop"]["overruns"] - overruns0)
         times = [t for t, m in probe.timed()
                  if t0 <= t < t1 and m["type"] == "SetOrientationMessage" and m["name"] == "/bike"]
     finally:
@@ -243,6 +245,8 @@ def bench_rates(srv: Server, seconds: float) -> None:
     print(f"rates: viser client through /lab: {rate:.1f} /bike pose updates/s over {seconds:g} s, "
           f"gap median {1000 * statistics.median(gaps):.1f} ms, p95 {1000 * pct(gaps, 0.95):.1f} ms, "
           f"max {1000 * max(gaps):.1f} ms  [target >= 30 Hz: {verdict(rate >= 29.5)}]")
+    print(f"  loop overruns meanwhile: {overruns} (the server lowers the scene rate, down to 5 Hz, "
+          "after a second with overruns)")
 
 
 def bench_latency(srv: Server, changes: int) -> None:
