@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from collections import deque
@@ -71,7 +72,16 @@ class RealTimeLoop:
     def running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
 
+    @staticmethod
+    def _raise_priority() -> None:
+        """Ask the OS to run this thread ahead of the process's others (where allowed)."""
+        try:
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), -10)
+        except (AttributeError, OSError):
+            pass  # not permitted (not root) or not Linux: run at normal priority
+
     def _run(self) -> None:
+        self._raise_priority()
         period = self.period_s
         clock = time.perf_counter
         deadline = clock() + period

@@ -108,15 +108,17 @@ class Lab:
     def govern(self, new_overruns: int, busy_fraction: float) -> None:
         """Under overload, slow the 3D scenes before any bike falls behind real time.
 
-        Overruns in the last second, or a loop busy most of its period, cut the scene rate
-        by a quarter (down to 5 Hz); a calm second gives back 2 Hz up to the full rate.
+        A loop busy most of its period, or busy and overrunning, cuts the scene rate by a
+        quarter (down to 5 Hz); a calm second gives back 2 Hz up to the full rate.
+        Overruns with an idle loop come from outside this process (another program took
+        the CPU): slowing the scenes would not help them, so the rate is left alone.
         """
         if self.lab3d is None:
             return
         rate = self.lab3d.rate_hz
-        if new_overruns > 0 or busy_fraction > 0.6:
+        if busy_fraction > 0.6 or (new_overruns > 0 and busy_fraction > 0.25):
             self.lab3d.set_rate_hz(max(5.0, rate * 0.75))
-        elif busy_fraction < 0.4:
+        elif new_overruns == 0 and busy_fraction < 0.4:
             self.lab3d.set_rate_hz(rate + 2.0)
 
     def session_for_viser_client(self, client: viser.ClientHandle) -> SessionView:

@@ -291,8 +291,10 @@ class Session:
 
     # ---- internals ------------------------------------------------------------------
     def _record(self) -> None:
-        t, lean, rate, wheel, current, torque, in1, in2, pwm, push, fallen = (
+        t, lean, rate, wheel, current, torque, in1, in2, pwm, _, fallen = (
             self.bike.plant.readout())
+        # The mean push force over the period just run: a push lasts only a few steps.
+        push = self.bike.plant.world.take_pushed_ns() / self.bike.dt_control
         b = self.bike.brain
         deg = _DEG
         self.telemetry.append((

@@ -123,6 +123,7 @@ class BikeWorld:
         self._push_force = 0.0
         self._push_height = 0.0
         self._push_steps_left = 0
+        self._pushed_ns = 0.0
         self.steps = 0
 
     def set_motion(self, lean_rad: float, lean_rate_rad_s: float, wheel_speed_rad_s: float,
@@ -158,6 +159,7 @@ class BikeWorld:
             point = self._on_frame(self._push_height, theta)
             self.frame.apply_force_at_world_point((-self._push_force, 0.0), point)
             self._push_steps_left -= 1
+            self._pushed_ns += self._push_force * self.dt
         self.space.step(self.dt)
 
     def run_steps(self, torque_fn, steps: int, on_due, due_s: float, t0_s: float) -> float:
@@ -194,6 +196,11 @@ class BikeWorld:
         """(θ, θ̇) read straight from chipmunk (the sensors' hot path)."""
         fb = self._frame_ptr
         return _cp.cpBodyGetAngle(fb), _cp.cpBodyGetAngularVelocity(fb)
+
+    def take_pushed_ns(self) -> float:
+        """Impulse delivered by pushes since the last call (N·s, positive to the left)."""
+        pushed, self._pushed_ns = self._pushed_ns, 0.0
+        return pushed
 
     @property
     def pushing(self) -> bool:

@@ -222,3 +222,13 @@ def test_landing_page_and_lab_page_are_served(api):
     assert page.status_code == 200 and "Open the 3D lab" in page.text
     lab = api.get("/lab/")
     assert lab.status_code == 200 and "<html" in lab.text.lower()
+
+
+def test_a_push_shows_in_the_telemetry_as_its_mean_force(api):
+    api.post("/api/push", json={"impulse_ns": -0.02})
+    time.sleep(0.3)
+    rows = list(csv.DictReader(io.StringIO(
+        api.get("/api/telemetry.csv", params={"seconds": 0.5}).text)))
+    pushed = [float(r["push_force_n"]) for r in rows if float(r["push_force_n"]) != 0.0]
+    # 0.02 N·s delivered within one 5 ms control period: a mean of 4 N, to the right.
+    assert pushed and sum(pushed) * 0.005 == pytest.approx(-0.02, rel=1e-6)

@@ -210,7 +210,9 @@ def test_overload_slows_the_scenes_before_the_bikes(server_factory):
     srv = server_factory()
     lab3d = srv.lab.lab3d
     full = lab3d.rate_hz
-    srv.lab.govern(new_overruns=3, busy_fraction=0.2)
+    srv.lab.govern(new_overruns=3, busy_fraction=0.05)  # another program took the CPU
+    assert lab3d.rate_hz == pytest.approx(full)
+    srv.lab.govern(new_overruns=3, busy_fraction=0.3)
     assert lab3d.rate_hz == pytest.approx(0.75 * full)
     for _ in range(20):
         srv.lab.govern(new_overruns=1, busy_fraction=0.9)
