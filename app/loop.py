@@ -12,6 +12,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import threading
 import time
@@ -74,11 +75,20 @@ class RealTimeLoop:
 
     @staticmethod
     def _raise_priority() -> None:
-        """Ask the OS to run this thread ahead of the process's others (where allowed)."""
+        """Ask the OS to wake this thread ahead of other programs (where allowed).
+
+        A real-time (FIFO) policy lets the loop preempt a busy browser the moment its
+        deadline comes; the thread sleeps between ticks, so it cannot hog a core. Without
+        the right to that, a lower nice value; without that either, normal priority.
+        """
+        tid = threading.get_native_id()
         try:
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), -10)
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(10))
+            return
         except (AttributeError, OSError):
-            pass  # not permitted (not root) or not Linux: run at normal priority
+            pass
+        with contextlib.suppress(AttributeError, OSError):
+            os.setpriority(os.PRIO_PROCESS, tid, -10)
 
     def _run(self) -> None:
         self._raise_priority()

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
+import os
 import socket
 import sys
 import threading
@@ -70,6 +72,11 @@ class Lab:
         # The loop thread must get the GIL back promptly even while viser and the event
         # loop are busy: a shorter switch interval keeps its period error low.
         sys.setswitchinterval(0.001)
+        # Keep the server ahead of other programs on the machine (a browser rendering
+        # WebGL in software can take both cores): the bikes are the real-time part.
+        # Only root may raise priority; elsewhere this quietly does nothing.
+        with contextlib.suppress(AttributeError, OSError):
+            os.setpriority(os.PRIO_PROCESS, 0, -10)
         port = self.viser_port_wanted or free_port()
         self.viser = viser.ViserServer(host="127.0.0.1", port=port, label="Bike Lab",
                                        verbose=False)
@@ -81,6 +88,9 @@ class Lab:
         self._reaper_stop.clear()
         self._reaper = threading.Thread(target=self._reap, name="bikelab-reaper", daemon=True)
         self._reaper.start()
+        # Everything built so far lives as long as the server: keep it out of the garbage
+        # collector's full passes, which would otherwise stall the loop for milliseconds.
+        gc.freeze()
 
     def stop(self) -> None:
         self._reaper_stop.set()
