@@ -100,6 +100,7 @@ SECTION_FOLDERS = (
     ("sensors.encoder", "Wheel encoder"),
     ("physics", "Physics"),
     ("safety", "Safety cut-off"),
+    ("firmware", "Stopping and watchdog"),
 )
 # The document's S1–S4 table.
 BRIDGE_ROWS = (

@@ -18,7 +18,7 @@ from typing import Any, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from control.params import ControllerParams, EstimatorParams, SafetyParams
+from control.params import ControllerParams, EstimatorParams, FirmwareParams, SafetyParams
 from sim.params import BikeParams, MotorParams, PhysicsParams, SensorParams, derived
 
 
@@ -34,6 +34,7 @@ class LabParams(BaseModel):
     estimator: EstimatorParams = Field(default_factory=EstimatorParams)
     controller: ControllerParams = Field(default_factory=ControllerParams)
     safety: SafetyParams = Field(default_factory=SafetyParams)
+    firmware: FirmwareParams = Field(default_factory=FirmwareParams)
 
     @model_validator(mode="after")
     def _rates_are_whole_multiples(self) -> LabParams:

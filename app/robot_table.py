@@ -19,28 +19,8 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass, replace
-from typing import Literal
-
-from pydantic import BaseModel, ConfigDict, Field
 
 from app.params import FieldInfo, fields
-
-StopMode = Literal["coast", "brake"]
-
-
-class FirmwareParams(BaseModel):
-    """Settings only the robot's firmware has (no simulated counterpart)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-    stop_mode: StopMode = Field(
-        "coast", description="What a stop puts on the L298: coast (EN low) or brake (IN1 = IN2).")
-    watchdog_ms: int = Field(
-        100, ge=20, le=2000,
-        description="Passthrough: the wheel stops if the host sends nothing for this long.",
-        json_schema_extra={"unit": "ms", "step": 10},
-    )
-
 
 FIRMWARE_RATE_HZ = 200
 """The firmware's fixed loop rate (controller.rate_hz is a simulation setting)."""
@@ -121,7 +101,6 @@ class RobotField:
 def robot_fields() -> list[RobotField]:
     """The robot's parameters, in table order (the firmware's index order)."""
     index = {f.name: f for f in fields()}
-    index.update({f.name: f for f in fields(FirmwareParams, "firmware.")})
     out = []
     for name in ROBOT_FIELD_NAMES:
         info = index[name]

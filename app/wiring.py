@@ -56,6 +56,7 @@ def brain_config(p: LabParams, calibration: Calibration) -> BrainConfig:
         counts_per_rev=p.sensors.encoder.counts_per_rev,
         calibration=calibration,
         lqr_gains=lqr_gains(p) if p.controller.kind == "lqr" else None,
+        stop_mode=p.firmware.stop_mode,
     )
 
 

@@ -34,6 +34,7 @@ from control.params import ControllerParams, EstimatorParams, SafetyParams
 from control.safety import TiltCutoff
 
 MAG_OVERFLOW = -4096
+BRAKE = BridgeCommand(0, 0, 255)  # IN1 = IN2 at full duty: the terminals shorted
 
 
 @dataclass(frozen=True)
@@ -47,6 +48,7 @@ class BrainConfig:
     counts_per_rev: int
     calibration: Calibration = field(default_factory=Calibration)
     lqr_gains: tuple[float, float, float] | None = None
+    stop_mode: str = "coast"  # what the tilt cutoff puts on the bridge: coast or brake
 
 
 def make_estimator(p: EstimatorParams):
@@ -163,8 +165,8 @@ class Brain:
         if not self.armed:
             if was_armed:
                 self.controller.reset()
-            self.command = COAST
-            return COAST
+            self.command = BRAKE if self.config.stop_mode == "brake" else COAST
+            return self.command
         est = Estimate(self.lean_rad, self.lean_rate_rad_s, self.wheel_speed_rad_s)
         self.command = self.controller.update(est, dt)
         return self.command

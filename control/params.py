@@ -117,3 +117,15 @@ class SafetyParams(Section):
         2.0, 0.1, 20.0, 0.1, "deg", "Re-arm only once the lean is back within this.")
     rearm_hold_s: float = P(
         0.5, 0.0, 5.0, 0.1, "s", "...and has stayed there this long.")
+
+
+class FirmwareParams(Section):
+    """What the brain does when it stops the wheel, and how long a silent host is trusted."""
+
+    stop_mode: Literal["coast", "brake"] = Field(
+        "coast", description="What a stop puts on the L298: coast (EN low) or brake (IN1 = IN2).")
+    watchdog_ms: int = Field(
+        100, ge=20, le=2000,
+        description="Passthrough: the wheel stops if the host sends nothing for this long.",
+        json_schema_extra={"unit": "ms", "step": 10},
+    )

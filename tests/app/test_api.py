@@ -37,7 +37,8 @@ def test_health_reports_status_and_loop_statistics(api):
 
 def test_get_params_returns_the_full_set(api):
     body = api.get("/api/params").json()
-    assert set(body) == {"bike", "motor", "sensors", "physics", "estimator", "controller", "safety"}
+    assert set(body) == {"bike", "motor", "sensors", "physics", "estimator", "controller", "safety",
+                         "firmware"}
     assert body["controller"]["kind"] == "pid_wheel"
     assert body["physics"]["rate_hz"] == 1000
 

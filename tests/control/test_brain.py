@@ -168,3 +168,16 @@ def test_pid_d_term_uses_the_gyro_rate_when_given():
     for _ in range(200):
         out = pid.update(0.0, 0.005, y_rate=0.3)  # the angle says still, the gyro says 0.3 rad/s
     assert out == pytest.approx(0.3, rel=1e-3)
+
+
+def test_the_tilt_cutoff_brakes_or_coasts_as_the_stop_mode_says():
+    from app.params import LabParams, with_assignments
+    from app.wiring import SimBike
+
+    for mode, expected in (("coast", (0, 0, 0)), ("brake", (0, 0, 255))):
+        p = with_assignments(LabParams(), [f"firmware.stop_mode={mode}", "controller.kind=off"])
+        bike = SimBike(p, seed=0, lean_deg=28.0)  # past the 25° cut-off
+        bike.step()
+        cmd = bike.brain.command
+        assert not bike.brain.armed
+        assert (cmd.in1, cmd.in2, cmd.pwm) == expected
