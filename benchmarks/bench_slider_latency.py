@@ -35,6 +35,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--changes", type=int, default=40)
     ap.add_argument("--direct", action="store_true", help="bypass the /lab relay")
+    ap.add_argument("--browser", action="store_true",
+                    help="keep headless Chromium on /lab/ meanwhile (one browser connected)")
     args = ap.parse_args()
     if not 5 <= args.changes <= 500:
         sys.exit("--changes must be 5..500")
@@ -52,6 +54,19 @@ def main() -> int:
                 break
         except httpx.HTTPError:
             time.sleep(0.1)
+    browser = None
+    if args.browser:
+        from playwright.sync_api import sync_playwright
+
+        pw = sync_playwright().start()
+        browser = pw.chromium.launch(executable_path="/usr/bin/chromium", args=[
+            "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader",
+            "--enable-unsafe-swiftshader", "--disable-background-networking",
+            "--disable-component-update", "--disable-sync", "--no-first-run"])
+        page = browser.new_page(viewport={"width": 1280, "height": 800})
+        page.goto(f"http://127.0.0.1:{port}/lab/")
+        page.wait_for_selector("canvas", timeout=60000)
+        time.sleep(3.0)
     session = lab.registry.main
     installed: list[tuple[float, float]] = []
     session.listeners.append(
@@ -83,11 +98,16 @@ def main() -> int:
         lat.append(1000 * (hit - t0))
         time.sleep(0.1)
     probe.close()
+    if browser is not None:
+        browser.close()
+        pw.stop()
     server.should_exit = True
     thread.join(10)
     lat.sort()
     p95 = lat[max(0, round(0.95 * len(lat)) - 1)]
     via = "viser's port directly" if args.direct else "the /lab relay"
+    if args.browser:
+        via += ", headless Chromium on /lab/ meanwhile"
     print(f"load average {os.getloadavg()[0]:.2f}; {len(lat)} Kp changes through {via}")
     print(f"slider -> installed in the session: median {statistics.median(lat):.2f} ms, "
           f"p95 {p95:.2f} ms, max {lat[-1]:.2f} ms  [target <= {TARGET_MS:.0f} ms: "
