@@ -98,6 +98,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="one bike for all, or a bike per browser (env BIKELAB_MODE)")
     v.add_argument("--max-sessions", type=_finite(int, 1, 500),
                    help="refuse new bikes past this many (env BIKELAB_MAX_SESSIONS)")
+    v.add_argument("--sim-process", action=argparse.BooleanOptionalAction, default=None,
+                   help="step the bikes in a process of their own (default: on for "
+                   "per_student; env BIKELAB_SIM_PROCESS)")
     v.add_argument("--idle-timeout-s", type=_finite(float, 10, 86400),
                    help="forget an unseen student's bike after this long")
     v.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
@@ -170,6 +173,7 @@ def cmd_serve(args: argparse.Namespace) -> int:
     overrides = {k: v for k, v in {
         "host": args.host, "port": args.port, "viser_port": args.viser_port, "mode": args.mode,
         "max_sessions": args.max_sessions, "idle_timeout_s": args.idle_timeout_s,
+        "sim_process": args.sim_process,
     }.items() if v is not None}
     try:
         settings = Settings(**overrides)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 
 from app.params import LabParams
 from app.session import Session
@@ -20,9 +21,17 @@ class CapacityError(RuntimeError):
     """No room for another session."""
 
 
+def _close(session) -> None:
+    """Let a bike that lives elsewhere (in the bikes' process) free itself there."""
+    close = getattr(session, "close", None)
+    if close is not None:
+        close()
+
+
 class SessionRegistry:
     def __init__(self, params: LabParams | None = None, mode: str = "shared",
-                 cap: int = 40, idle_s: float = 1800.0, seed: int = 0) -> None:
+                 cap: int = 40, idle_s: float = 1800.0, seed: int = 0,
+                 session_factory: Callable[..., Session] = Session) -> None:
         if mode not in ("shared", "per_student"):
             raise ValueError("mode must be 'shared' or 'per_student'")
         self.mode = mode
@@ -31,7 +40,9 @@ class SessionRegistry:
         self.base_params = params or LabParams()
         self._seed = seed
         self._lock = threading.Lock()
-        self.main = Session(self.base_params, seed=seed, session_id="main")
+        # Builds each bike: an in-process Session, or one stepped in the bikes' own process.
+        self.session_factory = session_factory
+        self.main = session_factory(self.base_params, seed=seed, session_id="main")
         # The main bike is shared: only operators change it; anyone may push it.
         self.main.open_to_students = False
         self._sessions: dict[str, Session] = {"main": self.main}
@@ -65,7 +76,7 @@ class SessionRegistry:
                 raise CapacityError(
                     f"this lab is full ({self.cap} bikes); ask the teacher to raise the cap")
             self._seed += 1
-            s = Session(params or self.base_params, seed=self._seed)
+            s = self.session_factory(params or self.base_params, seed=self._seed)
             s.locked = self.locked
             s.challenge = self.challenge
             self._sessions[s.id] = s
@@ -95,7 +106,9 @@ class SessionRegistry:
         if session_id == "main":
             return False
         with self._lock:
-            return self._sessions.pop(session_id, None) is not None
+            s = self._sessions.pop(session_id, None)
+        _close(s)
+        return s is not None
 
     def reap(self, now: float | None = None) -> list[str]:
         """Drop sessions nobody has looked at for ``idle_s``; returns their ids."""
@@ -104,8 +117,9 @@ class SessionRegistry:
             dead = [sid for sid, s in self._sessions.items()
                     if sid != "main" and not self.live_connections.get(sid)
                     and now - s.last_seen > self.idle_s]
-            for sid in dead:
-                del self._sessions[sid]
+            gone = [self._sessions.pop(sid) for sid in dead]
+        for s in gone:
+            _close(s)
         return dead
 
     # ---- the teacher's controls --------------------------------------------------------

@@ -39,6 +39,7 @@ from app.robot_panel import add_robot_folder
 from app.robot_session import RobotSession
 from app.session import Session
 from app.settings import Settings
+from app.simhost import SimHost
 from app.teacher import router as teacher_router
 
 STATIC = Path(__file__).resolve().parent.parent / "static"
@@ -57,9 +58,12 @@ class Lab:
     def __init__(self, params: LabParams | None = None, settings: Settings | None = None) -> None:
         self.settings = settings or Settings()
         st = self.settings
+        # The bikes step in a process of their own (a GIL of their own), or in this one.
+        self.simhost = SimHost() if st.bikes_in_own_process else None
+        factory = self.simhost.session if self.simhost is not None else Session
         self.registry = SessionRegistry(params, mode=st.mode, cap=st.max_sessions,
-                                        idle_s=st.idle_timeout_s)
-        self.loop = RealTimeLoop(self.registry.all)
+                                        idle_s=st.idle_timeout_s, session_factory=factory)
+        self.loop = self.simhost or RealTimeLoop(self.registry.all)
         self.robot = RobotSession(self.registry)  # a real robot on a serial port, if any
         self.viser_port_wanted = st.viser_port
         self.viser: viser.ViserServer | None = None

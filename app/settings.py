@@ -14,6 +14,7 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 WEAK_TOKENS = {"", "changeme", "change-me", "token", "secret", "password", "admin", "bikelab"}
 MIN_TOKEN_LENGTH = 12
+SIM_PROCESS_PER_STUDENT = False  # the default of ``sim_process`` for a per-student lab
 
 
 class SettingsError(ValueError):
@@ -34,6 +35,9 @@ class Settings(BaseSettings):
     max_sessions: int = Field(40, ge=1, le=500, description="Refuse new bikes past this many.")
     idle_timeout_s: float = Field(1800.0, ge=10.0, le=86400.0,
                                   description="Forget a student's bike after this long unseen.")
+    sim_process: bool | None = Field(
+        None, description="Step the bikes in a process of their own, so the real-time loop "
+        "never waits for the web server (default: on for per_student, off for shared).")
     trust_loopback: bool = Field(True, description="Treat requests from this machine's own "
                                  "loopback as the operator's (turn off behind a proxy).")
     token: SecretStr | None = Field(None, description="Operator token for the teacher's "
@@ -52,6 +56,12 @@ class Settings(BaseSettings):
     @property
     def token_value(self) -> str | None:
         return self.token.get_secret_value() if self.token is not None else None
+
+    @property
+    def bikes_in_own_process(self) -> bool:
+        if self.sim_process is not None:
+            return self.sim_process
+        return self.mode == "per_student" and SIM_PROCESS_PER_STUDENT
 
     @property
     def loopback(self) -> bool:

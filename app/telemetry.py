@@ -37,6 +37,16 @@ class TelemetryRing:
         if self._count < self.capacity:
             self._count += 1
 
+    def extend(self, rows: np.ndarray) -> None:
+        """Append many rows at once (oldest first)."""
+        rows = rows[-self.capacity:]
+        n = len(rows)
+        first = min(n, self.capacity - self._next)
+        self._data[self._next:self._next + first] = rows[:first]
+        self._data[:n - first] = rows[first:]
+        self._next = (self._next + n) % self.capacity
+        self._count = min(self.capacity, self._count + n)
+
     def last_rows(self, n: int | None = None) -> np.ndarray:
         """The newest ``n`` rows (all if None), oldest first, as a copy."""
         n = self._count if n is None else max(0, min(n, self._count))

@@ -108,6 +108,8 @@ async def run(args) -> dict:
     port = free_port()
     env = dict(os.environ, BIKELAB_TOKEN=TOKEN, BIKELAB_MODE="per_student",
                BIKELAB_MAX_SESSIONS=str(args.students + 5))
+    if args.sim_process is not None:
+        env["BIKELAB_SIM_PROCESS"] = "1" if args.sim_process else "0"
     server = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--port", str(port)],
                               env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     base = f"http://127.0.0.1:{port}"
@@ -133,6 +135,10 @@ async def run(args) -> dict:
                 s.pose_updates = 0
             await c.post("/api/teacher/reset-all", headers=teacher, json={"lean_deg": 0})
             proc.cpu_percent()
+            workers = proc.children()  # the bikes' own process, if they run in one
+            for w in workers:
+                w.cpu_percent()
+            worker_cpu = []
             t0 = time.monotonic()
             first = {r["session_id"]: r["t_s"]
                      for r in (await c.get("/api/teacher/sessions", headers=teacher)).json()}
@@ -142,6 +148,7 @@ async def run(args) -> dict:
                 await asyncio.sleep(min(10.0, args.seconds / 6))
                 rss.append(proc.memory_info().rss)
                 cpu.append(proc.cpu_percent())
+                worker_cpu.append(sum(w.cpu_percent() for w in workers))
             wall = time.monotonic() - t0
             last = {r["session_id"]: r["t_s"]
                     for r in (await c.get("/api/teacher/sessions", headers=teacher)).json()}
@@ -171,6 +178,7 @@ async def run(args) -> dict:
         "requests": sum(s.requests for s in students),
         "errors_5xx": sum(s.errors_5xx for s in students),
         "cpu_percent_of_one_core_median": statistics.median(cpu) if cpu else float("nan"),
+        "worker_cpu_percent_median": statistics.median(worker_cpu) if workers else 0.0,
         "rss_mb_start": rss[0] / 2**20,
         "rss_mb_mid": rss[len(rss) // 2] / 2**20,
         "rss_mb_end": rss[-1] / 2**20,
@@ -183,6 +191,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--students", type=int, default=30)
     ap.add_argument("--seconds", type=float, default=600.0)
+    ap.add_argument("--sim-process", action=argparse.BooleanOptionalAction, default=None,
+                    help="run the bikes in a process of their own (BIKELAB_SIM_PROCESS)")
     args = ap.parse_args()
     if not 1 <= args.students <= 60 or not 5 <= args.seconds <= 1800:
         sys.exit("students must be 1..60 and seconds 5..1800")

@@ -1,0 +1,185 @@
+"""The bikes in a process of their own: a RemoteSession behaves as a Session does."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+import time
+
+import httpx
+import numpy as np
+import pytest
+
+from app.params import ParamError
+from app.session import COLUMNS
+from app.simhost import SimHost
+
+
+@pytest.fixture(scope="module")
+def host():
+    h = SimHost()
+    h.start()
+    yield h
+    h.stop()
+
+
+def wait_for(cond, timeout=5.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.01)
+    return False
+
+
+def test_state_advances_in_real_time(host):
+    s = host.session(seed=11, session_id="rt")
+    assert wait_for(lambda: s.state().t_s > 0.2)
+    t0, w0 = s.state().t_s, time.monotonic()
+    time.sleep(1.0)
+    factor = (s.state().t_s - t0) / (time.monotonic() - w0)
+    assert 0.9 < factor < 1.1
+    st = s.state()
+    assert st.session_id == "rt" and st.status.startswith("balancing") and not st.fallen
+    assert host.stats().achieved_hz > 150 and host.stats().ticks > 0
+
+
+def test_update_params_validated_here_and_used_there(host):
+    s = host.session(seed=12, session_id="gains")
+    assert wait_for(lambda: s.state().t_s > 0.3)
+    before = s.params
+    with pytest.raises(ParamError):
+        s.update_params({"controller": {"kp_nm_rad": float("nan")}})
+    assert s.params == before and s.params_version == 0 and s.state().params_version == 0
+    s.update_params({"controller": {"kind": "off"}})
+    assert s.params.controller.kind == "off" and s.params_version == 1
+    assert s.state().params_version == 1
+    # The worker's bike really has no controller now: it falls.
+    assert wait_for(lambda: s.state().fallen, timeout=5.0)
+    assert "motor off" in s.state().status or s.state().fallen
+
+
+def test_push_moves_the_bike_and_it_recovers(host):
+    s = host.session(seed=13, session_id="push")
+    assert wait_for(lambda: s.state().t_s > 1.0)
+    s.push(0.04)
+    peak = 0.0
+    deadline = time.monotonic() + 0.6
+    while time.monotonic() < deadline:
+        peak = max(peak, abs(s.state().lean_deg))
+        time.sleep(0.01)
+    assert peak > 0.5
+    assert wait_for(lambda: abs(s.state().lean_deg) < 1.0 and not s.state().fallen, 5.0)
+    rows = s.history(2.0)
+    assert np.abs(rows[:, COLUMNS.index("push_force_n")]).max() > 0
+
+
+def test_reset_pause_and_exact_steps(host):
+    s = host.session(seed=14, session_id="steps")
+    assert wait_for(lambda: s.state().t_s > 0.5)
+    s.reset(3.0)
+    st = s.state()
+    assert st.t_s < 0.1 and abs(st.lean_deg - 3.0) < 0.5
+    s.pause()
+    assert s.state().paused
+    t0 = s.state().t_s
+    time.sleep(0.1)
+    assert s.state().t_s == t0
+    s.single_step(7)
+    assert wait_for(lambda: s.state().t_s >= t0 + 7 * s.bike.dt_control - 1e-9, 2.0)
+    time.sleep(0.05)
+    assert round((s.state().t_s - t0) / s.bike.dt_control) == 7
+    s.resume()
+    assert wait_for(lambda: s.state().t_s > t0 + 0.2)
+
+
+def test_history_rows_and_csv(host):
+    s = host.session(seed=15, session_id="csv")
+    assert wait_for(lambda: len(s.history()) > 100)
+    rows = s.history(0.5)
+    assert rows.shape[1] == len(COLUMNS)
+    dt = np.diff(rows[:, 0])
+    assert np.allclose(dt, s.bike.dt_control)  # no row lost or doubled
+    text = s.telemetry.to_csv(rows)
+    assert text.splitlines()[0] == ",".join(COLUMNS)
+
+
+def test_sessions_are_isolated(host):
+    a = host.session(seed=16, session_id="iso-a")
+    b = host.session(seed=17, session_id="iso-b")
+    assert wait_for(lambda: a.state().t_s > 0.3 and b.state().t_s > 0.3)
+    a.pause()
+    a.update_params({"controller": {"kp_nm_rad": 3.1}})
+    tb = b.state().t_s
+    assert wait_for(lambda: b.state().t_s > tb + 0.2)
+    assert not b.state().paused and b.params_version == 0 and b.params.controller.kp_nm_rad != 3.1
+    a.resume()
+    a.close()
+    assert wait_for(lambda: b.state().t_s > tb + 0.4)
+
+
+def test_worker_exits_on_stop():
+    h = SimHost()
+    h.session(seed=1)
+    pid = h.pid
+    assert h.running
+    h.stop()
+    assert not h.running and not _alive(pid)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def test_worker_exits_when_the_server_is_killed(tmp_path):
+    script = textwrap.dedent("""
+        import sys, time
+        from app.simhost import SimHost
+        h = SimHost()
+        h.session(seed=1)
+        print(h.pid, flush=True)
+        time.sleep(60)
+    """)
+    parent = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        pid = int(parent.stdout.readline())
+        assert _alive(pid)
+        os.kill(parent.pid, 9)
+        parent.wait(5)
+        assert wait_for(lambda: not _alive(pid), timeout=5.0)
+    finally:
+        parent.kill()
+        parent.wait()
+
+
+def test_per_student_server_with_bikes_in_their_own_process(server_factory):
+    srv = server_factory(mode="per_student", sim_process=True)
+    assert srv.lab.simhost is not None and srv.lab.simhost.running
+    with httpx.Client(base_url=srv.url, timeout=10) as c:
+        r = c.get("/lab/")
+        assert r.status_code == 200 and "bikelab_session" in c.cookies
+        sid = c.cookies["bikelab_session"]
+        assert wait_for(lambda: c.get("/api/state").json()["t_s"] > 0.3)
+        state = c.get("/api/state").json()
+        assert state["session_id"] == sid and not state["fallen"]
+        r = c.patch("/api/params", json={"controller": {"kp_nm_rad": 3.2}})
+        assert r.status_code == 200
+        assert c.get("/api/state").json()["params_version"] == 1
+        assert c.patch("/api/params", json={"controller": {"kp_nm_rad": -1}}).status_code == 422
+        assert c.post("/api/push", json={"impulse_ns": 0.02}).status_code == 200
+        c.post("/api/pause")
+        t0 = c.get("/api/state").json()["t_s"]
+        r = c.post("/api/step", json={"periods": 5})
+        assert abs(r.json()["state"]["t_s"] - t0 - 5 / 200) < 1e-6
+        c.post("/api/resume")
+        csv = c.get("/api/telemetry.csv", params={"seconds": 1}).text
+        assert csv.startswith("t_s,") and len(csv.splitlines()) > 10
+        # The worker's loop statistics arrive twice a second.
+        assert wait_for(lambda: c.get("/api/health").json()["loop"]["achieved_hz"] > 150)
+        assert c.get("/api/health").json()["sessions"] >= 2
