@@ -87,6 +87,7 @@ class Lab:
         self.viser_port = self.viser.get_port()
         self.lab3d = Lab3D(self.viser, self.session_for_viser_client, panel_hooks=[
             lambda client, session: add_robot_folder(client, session, self.robot)])
+        self.lab3d.loop_stats = self.loop.stats
         self.lab3d.start()
         self.loop.start()
         self._reaper_stop.clear()
