@@ -67,10 +67,14 @@ class TelemetryRing:
         return rows[rows[:, col] > t_s]
 
     def last_seconds(self, seconds: float, time_column: str = "t_s") -> np.ndarray:
-        rows = self.last_rows()
-        if rows.size == 0:
-            return rows
+        """Rows of the last ``seconds`` of time, copying only those (plots ask often)."""
+        if self._count == 0:
+            return np.empty((0, len(self.columns)))
         col = self.columns.index(time_column)
+        tail = self.last_rows(2)
+        step = tail[-1, col] - tail[0, col] if len(tail) == 2 else 0.0
+        n = self._count if step <= 0.0 else min(self._count, int(seconds / step) + 2)
+        rows = self.last_rows(n)
         return rows[rows[:, col] >= rows[-1, col] - seconds]
 
     def to_csv(self, rows: np.ndarray) -> str:

@@ -7,6 +7,7 @@ control law.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -39,8 +40,10 @@ def lqr_gains(p: LabParams) -> tuple[float, float, float]:
     return (float(k[0]), float(k[1]), float(k[2]))
 
 
+@functools.lru_cache(maxsize=64)
 def lqr_design(p: LabParams) -> dict:
-    """The LQR gains for these parameters and the closed-loop poles they give."""
+    """The LQR gains for these parameters and the closed-loop poles they give (cached:
+    every panel shows them, and a parameter set is frozen)."""
     a, b = linear_model(p.bike)
     gains = lqr_gains(p)
     poles = closed_loop_poles(a, b, -np.array([gains]))
