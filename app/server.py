@@ -131,9 +131,12 @@ class Lab:
         if self.lab3d is None:
             return
         rate = self.lab3d.rate_hz
-        if busy_fraction > 0.6 or (new_overruns > 0 and busy_fraction > 0.25):
+        # Bikes in a process of their own do not share this process's interpreter lock:
+        # only a loop short of CPU for most of its period calls for slower scenes.
+        shared_lock = self.simhost is None
+        if busy_fraction > 0.6 or (shared_lock and new_overruns > 0 and busy_fraction > 0.25):
             self.lab3d.set_rate_hz(max(5.0, rate * 0.75))
-        elif new_overruns == 0 and busy_fraction < 0.4:
+        elif busy_fraction < 0.4 and (new_overruns == 0 or not shared_lock):
             self.lab3d.set_rate_hz(rate + 2.0)
 
     def session_for_viser_client(self, client: viser.ClientHandle) -> SessionView:

@@ -14,7 +14,7 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 WEAK_TOKENS = {"", "changeme", "change-me", "token", "secret", "password", "admin", "bikelab"}
 MIN_TOKEN_LENGTH = 12
-SIM_PROCESS_PER_STUDENT = False  # the default of ``sim_process`` for a per-student lab
+SIM_PROCESS_PER_STUDENT = True  # the default of ``sim_process`` for a per-student lab
 
 
 class SettingsError(ValueError):
