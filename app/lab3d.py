@@ -191,12 +191,15 @@ class Lab3D:
 
     def _tick(self, tick: int) -> None:
         states: dict[str, SessionState] = {}
-        if tick % PANEL_EVERY == 0:
+        views = self.views
+        # Plots and readouts at 10 Hz; with a classroom connected, at 5 Hz.
+        panel_every = PANEL_EVERY if len(views) <= 8 else 2 * PANEL_EVERY
+        if tick % panel_every == 0:
             try:
                 self._loop_text = self._loop_line()
             except Exception:
                 self._loop_text = ""
-        for view in self.views:
+        for view in views:
             try:
                 key = view.session.id
                 st = states.get(key)
@@ -206,7 +209,7 @@ class Lab3D:
                 with view.client.atomic():
                     view.scene.update(st, params.bike, params.motor.max_torque_nm,
                                       last_push=self._pushes.get(key))
-                if tick % PANEL_EVERY == 0:
+                if tick % panel_every == 0:
                     view.panel.refresh(st, loop_text=self._loop_text)
                 view.failures = 0
             except Exception:  # one broken view must not freeze the others

@@ -563,10 +563,9 @@ class Panel:
         self._show_calibration_in_force()
 
     def _update_plots(self) -> None:
-        rows = self.session.history(PLOT_SECONDS)
+        rows = self.session.history(PLOT_SECONDS, max_rows=PLOT_POINTS)
         if len(rows) < 2:
             return
-        rows = rows[:: max(1, len(rows) // PLOT_POINTS)]
         t = rows[:, COL["t_s"]]
         ones = np.ones_like(t)
         p = self.session.params

@@ -663,9 +663,9 @@ class RobotSession:
         who = "the server's brain" if self.mode == "pass" else "its own controller"
         return f"balancing: real robot on {who}, {link}"
 
-    def history(self, seconds: float = HISTORY_S) -> np.ndarray:
+    def history(self, seconds: float = HISTORY_S, max_rows: int | None = None) -> np.ndarray:
         with self.lock:
-            return self.telemetry.last_seconds(seconds)
+            return self.telemetry.last_seconds(seconds, max_rows=max_rows)
 
     def passthrough_stats(self) -> dict[str, float]:
         with self.lock:

@@ -185,14 +185,27 @@ class BikeScene:
                 last_push[1] + PUSH_LINGER_S > self._push_until):
             self._push_force = last_push[0]
             self._push_until = last_push[1] + PUSH_LINGER_S
-        self.frame.wxyz = lean_quat(st.lean_deg)
-        self.wheel.wxyz = quat_x(-st.wheel_angle_rad)
-        self.true_up.wxyz = lean_quat(st.lean_deg)
-        self.est_up.wxyz = lean_quat(st.lean_est_deg)
+        # Send a pose only when it moved visibly: every message costs every client.
+        if self._moved("lean", st.lean_deg, 0.02):
+            self.frame.wxyz = lean_quat(st.lean_deg)
+            self.true_up.wxyz = lean_quat(st.lean_deg)
+        if self._moved("wheel", st.wheel_angle_rad, 0.003):
+            self.wheel.wxyz = quat_x(-st.wheel_angle_rad)
+        if self._moved("est", st.lean_est_deg, 0.02):
+            self.est_up.wxyz = lean_quat(st.lean_est_deg)
         self._update_push(st, bike, now)
         self._update_torque(-st.motor_torque_nm, max_torque_nm)
         self._set_once("fallen", st.fallen, self._paint_frame)
         self._set_once("status", st.status, self._show_status)
+
+    def _moved(self, key: str, value: float, threshold: float) -> bool:
+        """True (and remembered) when ``value`` differs from the last one sent by more
+        than ``threshold``."""
+        last = self._last.get(key)
+        if last is not None and abs(value - last) < threshold:
+            return False
+        self._last[key] = value
+        return True
 
     def _set_once(self, key: str, value, apply) -> None:
         if self._last.get(key, object()) != value:

@@ -246,9 +246,10 @@ class Session:
                 params_version=self.params_version,
             )
 
-    def history(self, seconds: float = HISTORY_S) -> np.ndarray:
+    def history(self, seconds: float = HISTORY_S, max_rows: int | None = None) -> np.ndarray:
+        """The last ``seconds`` of telemetry (every k-th row if ``max_rows`` is given)."""
         with self.lock:
-            return self.telemetry.last_seconds(seconds)
+            return self.telemetry.last_seconds(seconds, max_rows=max_rows)
 
     def _status(self, s, armed: bool, no_load: float) -> str:
         words = []

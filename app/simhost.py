@@ -519,9 +519,9 @@ class RemoteSession:
             params_version=version,
         )
 
-    def history(self, seconds: float = HISTORY_S) -> np.ndarray:
+    def history(self, seconds: float = HISTORY_S, max_rows: int | None = None) -> np.ndarray:
         with self._data_lock:
-            return self.telemetry.last_seconds(seconds)
+            return self.telemetry.last_seconds(seconds, max_rows=max_rows)
 
     def tick(self, tick_s: float) -> int:
         """The worker paces this bike: nothing to do here."""

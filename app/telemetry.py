@@ -66,15 +66,23 @@ class TelemetryRing:
         col = self.columns.index(time_column)
         return rows[rows[:, col] > t_s]
 
-    def last_seconds(self, seconds: float, time_column: str = "t_s") -> np.ndarray:
-        """Rows of the last ``seconds`` of time, copying only those (plots ask often)."""
+    def last_seconds(self, seconds: float, time_column: str = "t_s",
+                     max_rows: int | None = None) -> np.ndarray:
+        """Rows of the last ``seconds`` of time, oldest first, copying only those.
+
+        With ``max_rows``, every k-th row so that at most about that many come back
+        (plots ask often and draw a few hundred points).
+        """
         if self._count == 0:
             return np.empty((0, len(self.columns)))
         col = self.columns.index(time_column)
         tail = self.last_rows(2)
         step = tail[-1, col] - tail[0, col] if len(tail) == 2 else 0.0
         n = self._count if step <= 0.0 else min(self._count, int(seconds / step) + 2)
-        rows = self.last_rows(n)
+        stride = max(1, n // max_rows) if max_rows else 1
+        # Pick the rows by position in the ring, newest last: no copy of the rest.
+        offsets = np.arange(n - 1, -1, -stride)[::-1]
+        rows = self._data[(self._next - n + offsets) % self.capacity]
         return rows[rows[:, col] >= rows[-1, col] - seconds]
 
     def to_csv(self, rows: np.ndarray) -> str:

@@ -83,7 +83,8 @@ class Student:
                 inner = self._zstd.decompress(frame[16:16 + comp_len], max_output_size=inner_len)
                 batch = msgspec.msgpack.decode(inner)["messages"]
                 self.frames += 1
-                if any(m.get("type") == "SetOrientationMessage" and m.get("name") == "/bike"
+                if any(m.get("type") == "SetOrientationMessage"
+                       and str(m.get("name", "")).startswith("/bike")
                        for m in batch):
                     self.pose_updates += 1
 
