@@ -111,6 +111,8 @@ class Health(BaseModel):
     uptime_s: float
     sessions: int
     loop: dict[str, float]
+    scene: dict[str, float] = Field(default_factory=dict,
+                                    description="3D views: how many, and their update rate.")
 
 
 @cache
@@ -148,8 +150,10 @@ presets = APIRouter(tags=["presets"])
 @health.get("/api/health", response_model=Health)
 def get_health(request: Request, registry: RegistryDep) -> Health:
     loop = request.app.state.loop
+    lab3d = getattr(request.app.state.lab, "lab3d", None)
     return Health(status="ok", uptime_s=time.monotonic() - request.app.state.started,
-                  sessions=len(registry), loop=loop.stats().as_dict())
+                  sessions=len(registry), loop=loop.stats().as_dict(),
+                  scene=lab3d.scene_stats() if lab3d is not None else {})
 
 
 @params.get("/api/params", response_model=LabParams)

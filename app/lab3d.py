@@ -13,6 +13,7 @@ and never slows a bike.
 
 from __future__ import annotations
 
+import collections
 import logging
 import threading
 import time
@@ -61,6 +62,7 @@ class Lab3D:
         self.panel_hooks = list(panel_hooks or ())
         self.period_s = 1.0 / rate_hz
         self.max_rate_hz = rate_hz
+        self._tick_times: collections.deque[float] = collections.deque(maxlen=300)
         # The real-time loop's statistics, shown in every panel (set by the server).
         self.loop_stats: Callable[[], object] | None = None
         self._loop_text = ""
@@ -166,6 +168,7 @@ class Lab3D:
         while not self._stop.is_set():
             deadline += self.period_s  # read each tick: the server lowers it under load
             self._tick(tick)
+            self._tick_times.append(clock())
             tick += 1
             delay = deadline - clock()
             if delay < 0:  # late: skip ahead rather than burst
@@ -175,7 +178,19 @@ class Lab3D:
 
     @property
     def rate_hz(self) -> float:
+        """The scene rate asked for (the governor may lower it)."""
         return 1.0 / self.period_s
+
+    def achieved_hz(self) -> float:
+        """How many times a second every view was updated, over the last 300 ticks."""
+        times = list(self._tick_times)
+        if len(times) < 2 or times[-1] <= times[0]:
+            return 0.0
+        return (len(times) - 1) / (times[-1] - times[0])
+
+    def scene_stats(self) -> dict[str, float]:
+        return {"views": float(len(self.views)), "target_hz": self.rate_hz,
+                "achieved_hz": self.achieved_hz()}
 
     def set_rate_hz(self, hz: float) -> None:
         """Change the scene's update rate (the server lowers it before a bike falls behind)."""

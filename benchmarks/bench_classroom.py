@@ -6,8 +6,10 @@ simulated students in this process. Each student:
   through the /lab relay, speaking viser's protocol, counting the bike's pose updates;
 - every second or so reads /api/state, and now and then pushes its bike or moves a gain.
 
-It reports, for the whole run: bikes, the real-time factor of the slowest bike, each
-scene's update rate (min and median), 5xx responses, the server's CPU and memory (start,
+It reports, for the whole run: bikes, the real-time factor of the slowest bike, the
+scenes' update rate (the server's display thread passes over every view that often, from
+/api/health; and what each client saw: frames with a pose update of its bike, which a
+bike lying still after a fall no longer sends), 5xx responses, the server's CPU and memory (start,
 middle, end) and the real-time loop's statistics. Loopback only, bounded in time.
 
     .venv/bin/python benchmarks/bench_classroom.py --students 30 --seconds 600
@@ -145,14 +147,17 @@ async def run(args) -> dict:
                      for r in (await c.get("/api/teacher/sessions", headers=teacher)).json()}
             rss = [proc.memory_info().rss]
             cpu = []
+            scene_hz = []
             while time.monotonic() - t0 < args.seconds:
                 await asyncio.sleep(min(10.0, args.seconds / 6))
                 rss.append(proc.memory_info().rss)
                 cpu.append(proc.cpu_percent())
+                scene_hz.append((await c.get("/api/health")).json()["scene"]["achieved_hz"])
                 worker_cpu.append(sum(w.cpu_percent() for w in workers))
             wall = time.monotonic() - t0
-            last = {r["session_id"]: r["t_s"]
-                    for r in (await c.get("/api/teacher/sessions", headers=teacher)).json()}
+            rows = (await c.get("/api/teacher/sessions", headers=teacher)).json()
+            last = {r["session_id"]: r["t_s"] for r in rows}
+            fallen = sum(1 for r in rows if r["fallen"])
             health = (await c.get("/api/health")).json()
             stop.set()
             await asyncio.gather(*tasks, return_exceptions=True)
@@ -174,8 +179,11 @@ async def run(args) -> dict:
         "wall_s": wall,
         "slowest_real_time_factor": min(rtf.values()),
         "median_real_time_factor": statistics.median(rtf.values()),
-        "scene_hz_min": min(rates),
-        "scene_hz_median": statistics.median(rates),
+        "server_scene_updates_hz_min": min(scene_hz) if scene_hz else float("nan"),
+        "server_scene_updates_hz_median": statistics.median(scene_hz) if scene_hz else float("nan"),
+        "client_pose_updates_hz_min": min(rates),
+        "client_pose_updates_hz_median": statistics.median(rates),
+        "bikes_fallen_at_end": fallen,
         "requests": sum(s.requests for s in students),
         "errors_5xx": sum(s.errors_5xx for s in students),
         "cpu_percent_of_one_core_median": statistics.median(cpu) if cpu else float("nan"),
