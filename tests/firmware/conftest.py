@@ -15,7 +15,8 @@ FIRMWARE = ROOT / "firmware"
 @pytest.fixture(scope="session")
 def core_host(tmp_path_factory) -> Path:
     if shutil.which("g++") is None:
-        pytest.skip("g++ is not installed")
+        pytest.fail("g++ is needed to build the firmware's core on the host "
+                    "(python3 dev.py test installs the toolchain)")
     build = tmp_path_factory.mktemp("host")
     subprocess.run(["make", "-s", "-C", str(FIRMWARE / "host"), f"BUILD={build}"], check=True,
                    capture_output=True, text=True)

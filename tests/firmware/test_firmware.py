@@ -35,8 +35,8 @@ def test_limits_header_would_catch_a_drifted_bound():
     assert gen_limits.render(table) != gen_limits.HEADER_PATH.read_text()
 
 
-@pytest.mark.skipif(shutil.which("avr-gcc") is None, reason="gcc-avr is not installed")
 def test_builds_for_the_atmega32u4_and_fits_the_micro(tmp_path):
+    assert shutil.which("avr-gcc"), "gcc-avr is needed (python3 dev.py test installs it)"
     out = subprocess.run(["bash", str(FIRMWARE / "build.sh")], capture_output=True, text=True,
                          env={"OUT": str(tmp_path), "PATH": "/usr/bin:/bin"}, timeout=300)
     assert out.returncode == 0, out.stdout + out.stderr
