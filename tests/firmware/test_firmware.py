@@ -8,7 +8,6 @@ import re
 import shutil
 import subprocess
 
-import pytest
 from conftest import FIRMWARE
 
 from app import gen_limits
