@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from app.loop import LoopStats, RealTimeLoop
-from app.params import LabParams, apply_patch, flatten
+from app.params import LabParams
 from app.session import COLUMNS, HISTORY_S, SPEED_MAX, SPEED_MIN, Session, SessionState
 from app.telemetry import TelemetryRing
 from control.calibration import Calibration
@@ -410,22 +410,10 @@ class RemoteSession:
         return self.host.command((msg[0], self.id, *msg[1:]))
 
     # ---- what UIs call -------------------------------------------------------------
-    def update_params(self, patch: dict[str, Any], operator: bool = True) -> LabParams:
-        """Validate here (ParamError/Refused, nothing sent), then install in the worker."""
-        self._check(operator, patch if isinstance(patch, dict) else None)
-        with self.lock:
-            new = apply_patch(self.params, patch)
-            self._install(new)
-            return new
-
-    def replace_params(self, params: LabParams, operator: bool = True) -> LabParams:
-        if not operator:
-            changed = {k: v for k, v in flatten(params.model_dump()).items()
-                       if flatten(self.params.model_dump()).get(k) != v}
-            self._check(operator, changed)
-        with self.lock:
-            self._install(params)
-            return params
+    # The same checks and validation as an in-process bike (ParamError/Refused, nothing
+    # sent); ``_install`` then hands the new set to the worker.
+    update_params = Session.update_params
+    replace_params = Session.replace_params
 
     def _install(self, new: LabParams) -> None:
         if new == self.params:
