@@ -32,7 +32,7 @@ RUN python3 -m venv /opt/bikelab \
 FROM base
 COPY --from=build /opt/bikelab /opt/bikelab
 RUN useradd --system --no-create-home --home-dir /nonexistent bikelab \
- && /opt/bikelab/bin/python -c "import app.server"
+ && /opt/bikelab/bin/python -c "import app.web.main"
 ENV PATH=/opt/bikelab/bin:$PATH \
     BIKELAB_HOST=0.0.0.0 \
     BIKELAB_PORT=8000

@@ -18,7 +18,7 @@ import sys
 from collections.abc import Sequence
 from dataclasses import astuple
 
-from app.params import LabParams, ParamError, fields, flatten, with_assignments
+from app.core.params import LabParams, ParamError, fields, flatten, with_assignments
 
 
 class UsageError(Exception):
@@ -107,7 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="starting parameters (repeatable)")
 
     try:
-        from app.fakebot import add_fakebot_parser
+        from app.robot.fakebot import add_fakebot_parser
     except ImportError:
         pass
     else:
@@ -128,7 +128,7 @@ def cmd_params(args: argparse.Namespace) -> int:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from app.wiring import Record, SimBike, run
+    from app.core.simbike import Record, SimBike, run
 
     extra = []
     if args.controller:
@@ -167,8 +167,8 @@ def _csv_row(values: tuple) -> list:
 def cmd_serve(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
-    from app.server import serve
-    from app.settings import Settings, SettingsError
+    from app.web.main import serve
+    from app.web.settings import Settings, SettingsError
 
     overrides = {k: v for k, v in {
         "host": args.host, "port": args.port, "viser_port": args.viser_port, "mode": args.mode,

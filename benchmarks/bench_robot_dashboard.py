@@ -24,7 +24,7 @@ import httpx
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 from conftest import start_live_server
 
-from app.fakebot import FakeBot
+from app.robot.fakebot import FakeBot
 
 
 def pct(values: list[float], q: float) -> float:

@@ -16,10 +16,10 @@ import statistics
 import threading
 import time
 
-from app.fakebot import FakeBot
-from app.params import LabParams
-from app.robot_client import RobotClient
-from app.wiring import brain_config
+from app.core.params import LabParams
+from app.core.simbike import brain_config
+from app.robot.client import RobotClient
+from app.robot.fakebot import FakeBot
 from control.brain import Brain
 from control.calibration import Calibration
 

@@ -12,8 +12,8 @@ import argparse
 import statistics
 import time
 
-from app.params import LabParams, with_assignments
-from app.wiring import SimBike, run
+from app.core.params import LabParams, with_assignments
+from app.core.simbike import SimBike, run
 
 
 def measure(params: LabParams, seconds: float) -> float:

@@ -18,8 +18,8 @@ import argparse
 import math
 import statistics
 
-from app.params import LabParams, with_assignments
-from app.wiring import SimBike, run
+from app.core.params import LabParams, with_assignments
+from app.core.simbike import SimBike, run
 
 PUSH_AT_S = 1.0
 RUN_S = 4.0

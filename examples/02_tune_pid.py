@@ -10,8 +10,8 @@ Run:  PYTHONPATH=. python examples/02_tune_pid.py
 
 from __future__ import annotations
 
-from app.params import LabParams, with_assignments
-from app.wiring import SimBike, run
+from app.core.params import LabParams, with_assignments
+from app.core.simbike import SimBike, run
 
 
 def trial(label: str, *assignments: str) -> None:

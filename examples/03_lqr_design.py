@@ -13,8 +13,8 @@ import math
 
 import numpy as np
 
-from app.params import LabParams, with_assignments
-from app.wiring import SimBike, run
+from app.core.params import LabParams, with_assignments
+from app.core.simbike import SimBike, run
 from control.lqr import bryson, closed_loop_poles, lqr
 from sim.params import BikeParams
 from sim.reference import linear_model

@@ -11,9 +11,9 @@ import httpx
 import pytest
 import uvicorn
 
-from app.params import LabParams
-from app.server import Lab, create_app, free_port
-from app.settings import Settings
+from app.core.params import LabParams
+from app.web.main import Lab, create_app, free_port
+from app.web.settings import Settings
 
 
 @dataclass

@@ -12,7 +12,7 @@ import httpx
 import pytest
 import websockets
 
-from app.params import LabParams
+from app.core.params import LabParams
 
 
 @pytest.fixture()

@@ -14,7 +14,7 @@ import time
 import httpx
 import pytest
 
-from app.settings import Settings, SettingsError
+from app.web.settings import Settings, SettingsError
 
 TOKEN = "teacher-token-0123456789"
 

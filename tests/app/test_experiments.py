@@ -1,4 +1,4 @@
-"""The document's bench procedures, run on the virtual hardware (app/experiments.py)."""
+"""The document's bench procedures, run on the virtual hardware (app/core/experiments.py)."""
 
 from __future__ import annotations
 
@@ -7,13 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from app.experiments import (
+from app.core.experiments import (
     pwm_for_volts,
     run_calibration,
     run_step_response,
     true_calibration,
 )
-from app.params import LabParams, apply_patch
+from app.core.params import LabParams, apply_patch
 from sim.motor import document_step_response, step_response
 
 

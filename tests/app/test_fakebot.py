@@ -11,9 +11,9 @@ import time
 import pytest
 import serial
 
-from app import protocol as proto
-from app.fakebot import FakeBot, Faults
-from app.robot_client import RobotClient, RobotTimeout
+from app.robot import protocol as proto
+from app.robot.client import RobotClient, RobotTimeout
+from app.robot.fakebot import FakeBot, Faults
 
 KP = "controller.kp_nm_rad"
 
@@ -186,7 +186,7 @@ def test_garbage_on_the_line_is_counted_and_the_next_frame_answered(bot):
 def test_bad_cli_flag_gives_a_clear_error():
     env = {**os.environ, "PYTHONPATH": os.getcwd()}
     for bad in (["--drop-rx", "2"], ["--set", "bike.nope=1"], ["--delay-tx", "abc"]):
-        out = subprocess.run([sys.executable, "-m", "app.fakebot", *bad], capture_output=True,
+        out = subprocess.run([sys.executable, "-m", "app.robot.fakebot", *bad], capture_output=True,
                              text=True, timeout=30, env=env)
         assert out.returncode == 2
         assert "Traceback" not in out.stderr and out.stderr.strip()
@@ -194,7 +194,7 @@ def test_bad_cli_flag_gives_a_clear_error():
 
 def test_cli_serves_on_a_pty():
     env = {**os.environ, "PYTHONPATH": os.getcwd()}
-    proc = subprocess.Popen([sys.executable, "-m", "app.fakebot", "--boot-s", "0.05"],
+    proc = subprocess.Popen([sys.executable, "-m", "app.robot.fakebot", "--boot-s", "0.05"],
                             stdout=subprocess.PIPE, text=True, env=env)
     try:
         line = proc.stdout.readline()

@@ -12,9 +12,9 @@ import viser
 from viser import _messages
 from viser_client import Probe
 
-from app.lab3d import Lab3D
-from app.loop import RealTimeLoop
-from app.session import Session
+from app.runtime.loop import RealTimeLoop
+from app.runtime.session import Session
+from app.viewer.lab3d import Lab3D
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from app.params import LabParams, ParamError, apply_patch, fields, with_assignments
+from app.core.params import LabParams, ParamError, apply_patch, fields, with_assignments
 
 BAD_PATCHES = {
     "nan": {"controller": {"kp_nm_rad": float("nan")}},

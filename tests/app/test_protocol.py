@@ -7,9 +7,9 @@ import random
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from app import protocol as proto
-from app.fakebot import Robot
-from app.params import LabParams
+from app.core.params import LabParams
+from app.robot import protocol as proto
+from app.robot.fakebot import Robot
 
 VALID = [
     proto.encode("SET", 7, "controller.kp_nm_rad", 2.5),

@@ -12,10 +12,10 @@ import time
 import httpx
 import pytest
 
-from app import protocol as proto
-from app.fakebot import FakeBot
-from app.params import ParamError
-from app.robot_session import ROBOT_ID, RobotWriteError
+from app.core.params import ParamError
+from app.robot import protocol as proto
+from app.robot.fakebot import FakeBot
+from app.robot.session import ROBOT_ID, RobotWriteError
 
 KP = "controller.kp_nm_rad"
 TOKEN = "robot-token-0123456789"
@@ -161,9 +161,9 @@ def test_link_loss_is_shown_and_the_link_comes_back(robot_server):
 
 @pytest.fixture
 def fakebot_process():
-    """``python -m app.fakebot`` on a pseudo-terminal, in a process (and GIL) of its own."""
+    """``python -m app.robot.fakebot`` on a pseudo-terminal, in a process (and GIL) of its own."""
     env = {**os.environ, "PYTHONPATH": os.getcwd()}
-    proc = subprocess.Popen([sys.executable, "-m", "app.fakebot", "--boot-s", "0.1",
+    proc = subprocess.Popen([sys.executable, "-m", "app.robot.fakebot", "--boot-s", "0.1",
                              "--lean", "1"], stdout=subprocess.PIPE, text=True, env=env)
     try:
         line = proc.stdout.readline()

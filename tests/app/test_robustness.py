@@ -7,9 +7,9 @@ import math
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from app.params import LabParams, apply_patch, fields, unflatten
-from app.session import Session
-from app.wiring import SimBike, run
+from app.core.params import LabParams, apply_patch, fields, unflatten
+from app.core.simbike import SimBike, run
+from app.runtime.session import Session
 
 SPECIAL = {"physics.rate_hz", "controller.rate_hz", "safety.rearm_deg", "safety.tilt_cutoff_deg"}
 FIELDS = [f for f in fields() if f.kind in ("float", "int", "choice") and f.name not in SPECIAL]

@@ -11,7 +11,7 @@ import time
 
 import httpx
 
-from app.server import free_port
+from app.web.main import free_port
 
 
 def port_is_free(port: int) -> bool:

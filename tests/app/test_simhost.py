@@ -12,9 +12,9 @@ import httpx
 import numpy as np
 import pytest
 
-from app.params import ParamError
-from app.session import COLUMNS
-from app.simhost import SimHost
+from app.core.params import ParamError
+from app.runtime.session import COLUMNS
+from app.runtime.worker import SimHost
 
 
 @pytest.fixture(scope="module")
@@ -140,7 +140,7 @@ def _alive(pid: int) -> bool:
 def test_worker_exits_when_the_server_is_killed(tmp_path):
     script = textwrap.dedent("""
         import sys, time
-        from app.simhost import SimHost
+        from app.runtime.worker import SimHost
         h = SimHost()
         h.session(seed=1)
         print(h.pid, flush=True)

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-from app.params import LabParams, with_assignments
-from app.wiring import Record, SimBike, run
+from app.core.params import LabParams, with_assignments
+from app.core.simbike import Record, SimBike, run
 
 NO_LOAD = LabParams().derived()["wheel_no_load_speed_rad_s"]
 
@@ -82,7 +82,7 @@ def test_different_seeds_give_different_trajectories():
 
 
 def test_lqr_design_gives_the_reference_poles_and_the_default_gains_are_it_rounded():
-    from app.wiring import lqr_design
+    from app.core.simbike import lqr_design
 
     d = lqr_design(LabParams())
     poles = sorted(z.real for z in d["poles"])

@@ -171,8 +171,8 @@ def test_pid_d_term_uses_the_gyro_rate_when_given():
 
 
 def test_the_tilt_cutoff_brakes_or_coasts_as_the_stop_mode_says():
-    from app.params import LabParams, with_assignments
-    from app.wiring import SimBike
+    from app.core.params import LabParams, with_assignments
+    from app.core.simbike import SimBike
 
     for mode, expected in (("coast", (0, 0, 0)), ("brake", (0, 0, 255))):
         p = with_assignments(LabParams(), [f"firmware.stop_mode={mode}", "controller.kind=off"])

@@ -15,8 +15,8 @@ from pathlib import Path
 import pytest
 from conftest import load_vectors_module
 
-from app.robot_table import robot_fields
-from app.wiring import brain_config
+from app.core.simbike import brain_config
+from app.robot.table import robot_fields
 from control.brain import Brain
 from control.calibration import Calibration
 from control.hw import BridgeCommand

@@ -10,23 +10,23 @@ import subprocess
 
 from conftest import FIRMWARE
 
-from app import gen_limits
-from app import protocol as proto
-from app.fakebot import Robot
-from app.params import LabParams
+from app.core.params import LabParams
+from app.robot import gen_limits
+from app.robot import protocol as proto
+from app.robot.fakebot import Robot
 
 FLASH_MAX, RAM_MAX = 28672, 2560
 
 
 def test_limits_header_is_generated_from_the_schema():
     committed = gen_limits.HEADER_PATH.read_text()
-    assert committed == gen_limits.render(), "run: python -m app.gen_limits"
+    assert committed == gen_limits.render(), "run: python -m app.robot.gen_limits"
 
 
 def test_limits_header_would_catch_a_drifted_bound():
     from dataclasses import replace
 
-    from app.robot_table import robot_fields
+    from app.robot.table import robot_fields
 
     table = robot_fields()
     kp = next(i for i, f in enumerate(table) if f.name == "controller.kp_nm_rad")

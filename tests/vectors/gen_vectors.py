@@ -14,8 +14,8 @@ import json
 import math
 from pathlib import Path
 
-from app.params import LabParams, apply_patch, unflatten
-from app.wiring import SimBike, brain_config
+from app.core.params import LabParams, apply_patch, unflatten
+from app.core.simbike import SimBike, brain_config
 from control.brain import Brain
 from control.calibration import Calibration
 

@@ -364,12 +364,12 @@ def message(frame: Frame) -> Message | None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m app.protocol 'GET 1 controller.kp_nm_rad'`` prints the framed line."""
+    """``python -m app.robot.protocol 'GET 1 controller.kp_nm_rad'`` prints the framed line."""
     import sys
 
     args = sys.argv[1:] if argv is None else argv
     if not args:
-        print("usage: python -m app.protocol 'VERB SEQ ARGS...'", file=sys.stderr)
+        print("usage: python -m app.robot.protocol 'VERB SEQ ARGS...'", file=sys.stderr)
         return 2
     print(frame_text(" ".join(args)))
     return 0

@@ -1,6 +1,6 @@
 """One client's control panel, generated from the parameter schema.
 
-Every parameter in ``app.params.fields()`` becomes a control (slider, number box or
+Every parameter in ``app.core.params.fields()`` becomes a control (slider, number box or
 dropdown) with its bounds, step and unit from the schema and its one-line description as
 the hint. A change goes to ``Session.update_params`` at once, so it lands within one
 control period. A value the session refuses leaves a message and the control snaps back
@@ -22,10 +22,10 @@ from typing import Any
 import numpy as np
 import viser
 
-from app import experiments
-from app.params import FieldInfo, LabParams, ParamError, fields, flatten, unflatten
-from app.session import COLUMNS, Session, SessionState
-from app.wiring import lqr_design
+from app.core import experiments
+from app.core.params import FieldInfo, LabParams, ParamError, fields, flatten, unflatten
+from app.core.simbike import lqr_design
+from app.runtime.session import COLUMNS, Session, SessionState
 
 PLOT_SECONDS = 10.0
 PLOT_POINTS = 300

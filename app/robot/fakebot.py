@@ -2,7 +2,7 @@
 
 A class without hardware rehearses the whole workflow on it, and the tests use it. It is
 the firmware's behaviour (docs/protocol.md) wrapped around a simulated body and the same
-brain (app.wiring's SimPlant and control.brain.Brain):
+brain (app.core.simbike's SimPlant and control.brain.Brain):
 
 - READY after reset, with the firmware and schema version and a boot id;
 - every write answered with the value in force (ACK) or a refusal with bounds (NAK);
@@ -39,10 +39,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from app import protocol as proto
-from app.params import LabParams, ParamError, apply_patch, unflatten, with_assignments
-from app.robot_table import FIRMWARE_RATE_HZ, RobotField, robot_fields, schema_id
-from app.wiring import boot_calibration, brain_config
+from app.core.params import LabParams, ParamError, apply_patch, unflatten, with_assignments
+from app.core.simbike import boot_calibration, brain_config
+from app.robot import protocol as proto
+from app.robot.table import FIRMWARE_RATE_HZ, RobotField, robot_fields, schema_id
 from control.brain import Brain
 from control.calibration import POSITIONS, Calibration, accel_six_position
 from control.hw import BridgeCommand
@@ -784,7 +784,7 @@ def run_from_args(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m app.fakebot [flags]``."""
+    """``python -m app.robot.fakebot [flags]``."""
     parser = configure_parser(argparse.ArgumentParser(prog="bikelab fakebot",
                                                       description=__doc__.split("\n\n")[0]))
     return run_from_args(parser.parse_args(argv))

@@ -21,10 +21,10 @@ from typing import Any
 
 import numpy as np
 
-from app.access import Refused
-from app.params import LabParams, apply_patch, flatten
-from app.telemetry import TelemetryRing
-from app.wiring import SimBike, boot_calibration, brain_config
+from app.core.params import LabParams, apply_patch, flatten
+from app.core.simbike import SimBike, boot_calibration, brain_config
+from app.runtime.telemetry import TelemetryRing
+from app.web.access import Refused
 from control.brain import Brain
 from control.calibration import Calibration
 from sim.motor import bridge_switches

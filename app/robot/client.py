@@ -29,8 +29,8 @@ from dataclasses import dataclass, field
 
 import serial
 
-from app import protocol as proto
-from app.robot_table import robot_fields, schema_id
+from app.robot import protocol as proto
+from app.robot.table import robot_fields, schema_id
 
 
 class RobotError(Exception):

@@ -13,8 +13,8 @@ import threading
 import time
 from collections.abc import Callable
 
-from app.params import LabParams
-from app.session import Session
+from app.core.params import LabParams
+from app.runtime.session import Session
 
 
 class CapacityError(RuntimeError):

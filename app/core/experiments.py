@@ -19,7 +19,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from app.params import LabParams
+from app.core.params import LabParams
 from control.calibration import POSITIONS, Calibration, accel_six_position, gyro_still, mean3
 from sim.imu import ACCEL_LSB_PER_G, GYRO_DPS_PER_LSB, Gy80
 from sim.motor import PWM_MAX, MotorModel, document_step_response, step_response, time_constant_s

@@ -13,9 +13,9 @@ from fastapi import APIRouter, Body, HTTPException, Request, Response
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field
 
-from app.access import TOKEN_COOKIE, token_matches
-from app.api import OperatorDep, ParamsPatch, RegistryDep, Strict
-from app.params import ParamError, apply_patch, fields
+from app.core.params import ParamError, apply_patch, fields
+from app.web.access import TOKEN_COOKIE, token_matches
+from app.web.api import OperatorDep, ParamsPatch, RegistryDep, Strict
 
 router = APIRouter(tags=["teacher"])
 FIELD_NAMES = frozenset(f.name for f in fields())

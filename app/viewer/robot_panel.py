@@ -13,8 +13,8 @@ from typing import Any
 
 import viser
 
-from app.robot_client import RobotError
-from app.robot_session import ROBOT_ID, AlreadyConnected, LinkFailed, NotConnected, RobotSession, list_ports
+from app.robot.client import RobotError
+from app.robot.session import ROBOT_ID, AlreadyConnected, LinkFailed, NotConnected, RobotSession, list_ports
 
 OTHER_PORT = "(type a URL below)"
 MODE_LABELS = {"tune": "tune: the robot's own controller",

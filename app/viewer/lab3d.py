@@ -22,9 +22,9 @@ from dataclasses import dataclass
 
 import viser
 
-from app.panel import Panel
-from app.scene import BikeScene
-from app.session import Session, SessionState
+from app.runtime.session import Session, SessionState
+from app.viewer.panel import Panel
+from app.viewer.scene import BikeScene
 
 log = logging.getLogger(__name__)
 

@@ -15,9 +15,8 @@ from fastapi.responses import JSONResponse, PlainTextResponse, Response
 from pydantic import Field
 from starlette.concurrency import run_in_threadpool
 
-from app.api import OperatorDep, Strict
-from app.robot_client import RobotError
-from app.robot_session import (
+from app.robot.client import RobotError
+from app.robot.session import (
     AlreadyConnected,
     LinkFailed,
     NotConnected,
@@ -26,6 +25,7 @@ from app.robot_session import (
     check_url,
     list_ports,
 )
+from app.web.api import OperatorDep, Strict
 
 router = APIRouter(tags=["robot"])
 

@@ -37,10 +37,10 @@ from typing import Any
 
 import numpy as np
 
-from app.loop import LoopStats, RealTimeLoop
-from app.params import LabParams
-from app.session import COLUMNS, HISTORY_S, SPEED_MAX, SPEED_MIN, Session, SessionState
-from app.telemetry import TelemetryRing
+from app.core.params import LabParams
+from app.runtime.loop import LoopStats, RealTimeLoop
+from app.runtime.session import COLUMNS, HISTORY_S, SPEED_MAX, SPEED_MIN, Session, SessionState
+from app.runtime.telemetry import TelemetryRing
 from control.calibration import Calibration
 from sim.motor import bridge_mode, bridge_switches
 
@@ -233,7 +233,7 @@ class SimHost:
         data_recv, data_send = Pipe(duplex=False)
         fds = (cmd_recv.fileno(), data_send.fileno())
         self._proc = subprocess.Popen(
-            [sys.executable, "-c", f"from app.simhost import _worker_main; _worker_main{fds}"],
+            [sys.executable, "-c", f"from app.runtime.worker import _worker_main; _worker_main{fds}"],
             pass_fds=fds, close_fds=True, stdin=subprocess.DEVNULL)
         cmd_recv.close()
         data_send.close()

@@ -19,11 +19,11 @@ from fastapi.responses import JSONResponse, PlainTextResponse, Response
 from pydantic import BaseModel, ConfigDict, Field, create_model
 from starlette.websockets import WebSocketDisconnect
 
-from app.access import Refused, SessionView, is_loopback, presented_token, token_matches
-from app.params import LabParams, ParamError, describe_errors
-from app.registry import CapacityError, SessionRegistry
-from app.session import SessionState
-from app.settings import Settings
+from app.core.params import LabParams, ParamError, describe_errors
+from app.runtime.registry import CapacityError, SessionRegistry
+from app.runtime.session import SessionState
+from app.web.access import Refused, SessionView, is_loopback, presented_token, token_matches
+from app.web.settings import Settings
 
 SESSION_COOKIE = "bikelab_session"
 

@@ -1,9 +1,9 @@
 """The robot's parameter table: which schema leaves the firmware holds, with their limits.
 
-One table feeds the firmware's ``limits.h`` (through ``app.gen_limits``), the fakebot and
+One table feeds the firmware's ``limits.h`` (through ``app.robot.gen_limits``), the fakebot and
 the host client, so a limit is written once: in the pydantic schema.
 
-Most entries are leaves of ``app.params.LabParams`` under their dotted names. Two are the
+Most entries are leaves of ``app.core.params.LabParams`` under their dotted names. Two are the
 firmware's own and live in ``FirmwareParams`` below, under ``firmware.``:
 
 | name                 | meaning                                                        |
@@ -20,7 +20,7 @@ from __future__ import annotations
 import hashlib
 from dataclasses import dataclass, replace
 
-from app.params import FieldInfo, fields
+from app.core.params import FieldInfo, fields
 
 FIRMWARE_RATE_HZ = 200
 """The firmware's fixed loop rate (controller.rate_hz is a simulation setting)."""

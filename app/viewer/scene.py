@@ -19,7 +19,7 @@ import time
 import numpy as np
 import viser
 
-from app.session import SessionState
+from app.runtime.session import SessionState
 from sim.params import BikeParams
 
 ALUMINIUM = (196, 200, 206)

@@ -1,4 +1,4 @@
-"""The real robot as a session: the same display interface as ``app.session.Session``.
+"""The real robot as a session: the same display interface as ``app.runtime.session.Session``.
 
 While connected it is attached to the registry under the id ``robot``, so an operator's
 ``/lab/?session=robot`` shows the real robot in the same 3D view, plots and panel.
@@ -34,14 +34,14 @@ from typing import Any
 
 import numpy as np
 
-from app import protocol as proto
-from app.access import Refused
-from app.params import LabParams, ParamError, apply_patch, fields, flatten, unflatten
-from app.robot_client import RobotClient, RobotError, RobotTimeout
-from app.robot_table import FIRMWARE_RATE_HZ, robot_fields
-from app.session import COLUMNS, HISTORY_S, SessionState
-from app.telemetry import TelemetryRing
-from app.wiring import brain_config
+from app.core.params import LabParams, ParamError, apply_patch, fields, flatten, unflatten
+from app.core.simbike import brain_config
+from app.robot import protocol as proto
+from app.robot.client import RobotClient, RobotError, RobotTimeout
+from app.robot.table import FIRMWARE_RATE_HZ, robot_fields
+from app.runtime.session import COLUMNS, HISTORY_S, SessionState
+from app.runtime.telemetry import TelemetryRing
+from app.web.access import Refused
 from control.brain import Brain
 from control.calibration import Calibration
 from sim.motor import bridge_mode, bridge_switches

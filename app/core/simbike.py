@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from app.params import LabParams
+from app.core.params import LabParams
 from control.brain import Brain, BrainConfig
 from control.calibration import Calibration, gyro_still
 from control.driver import MotorConstants
@@ -72,7 +72,7 @@ def boot_calibration(plant: SimPlant, p: LabParams) -> Calibration:
       counts/g and zero bias are assumed and the board's bias reads as a lean.
     - Gyro: its bias measured while the bike is held still for ``gyro_calibration_s``.
     """
-    from app.experiments import run_calibration
+    from app.core.experiments import run_calibration
 
     if p.estimator.accel_calibration == "factory":
         factory = run_calibration(p, samples_per_position=200,

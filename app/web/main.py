@@ -28,21 +28,21 @@ from fastapi.responses import FileResponse, HTMLResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 from starlette.websockets import WebSocketDisconnect
 
-from app.access import SessionView, is_loopback, presented_token, token_matches
-from app.api import SESSION_COOKIE, include_routers
-from app.lab3d import Lab3D
-from app.loop import RealTimeLoop
-from app.params import LabParams
-from app.registry import CapacityError, SessionRegistry
-from app.robot_api import router as robot_router
-from app.robot_panel import add_robot_folder
-from app.robot_session import RobotSession
-from app.session import Session
-from app.settings import Settings
-from app.simhost import SimHost
-from app.teacher import router as teacher_router
+from app.core.params import LabParams
+from app.robot.session import RobotSession
+from app.runtime.loop import RealTimeLoop
+from app.runtime.registry import CapacityError, SessionRegistry
+from app.runtime.session import Session
+from app.runtime.worker import SimHost
+from app.viewer.lab3d import Lab3D
+from app.viewer.robot_panel import add_robot_folder
+from app.web.access import SessionView, is_loopback, presented_token, token_matches
+from app.web.api import SESSION_COOKIE, include_routers
+from app.web.robot_api import router as robot_router
+from app.web.settings import Settings
+from app.web.teacher import router as teacher_router
 
-STATIC = Path(__file__).resolve().parent.parent / "static"
+STATIC = Path(__file__).resolve().parents[2] / "static"
 VISER_CLIENT = Path(viser.__file__).resolve().parent / "client" / "build" / "index.html"
 
 
