@@ -21,15 +21,22 @@ G_M_S2 = 9.81
 
 
 def P(
-    default: float, lo: float, hi: float, step: float, unit: str, description: str
+    default: float, lo: float, hi: float, step: float, unit: str, description: str, *,
+    label: str, **ui: Any,
 ) -> Any:
-    """A schema field: default, bounds, slider step, unit and a learner's one-liner."""
+    """A schema field: default, bounds, slider step, unit, a learner's one-liner and label.
+
+    ``label`` is what the panel shows, in words with the symbol after ("Lean gain Kp");
+    ``ui`` may add ``group`` (the panel folder, when not the section's), ``beginner``
+    (shown up front in a first lesson) and ``firmware`` (the field's index in the robot's
+    parameter table, for the fields the firmware holds).
+    """
     return Field(
         default,
         ge=lo,
         le=hi,
         description=description,
-        json_schema_extra={"unit": unit, "step": step},
+        json_schema_extra={"unit": unit, "step": step, "label": label, **ui},
     )
 
 
@@ -47,10 +54,11 @@ def axis3(
     step: float,
     unit: str,
     what: str,
+    label: str,
 ) -> type[Section]:
     """A three-axis section (x, y, z) whose fields share bounds and unit."""
     fields = {
-        axis: (float, P(d, lo, hi, step, unit, f"{what}, {axis} axis"))
+        axis: (float, P(d, lo, hi, step, unit, f"{what}, {axis} axis", label=f"{label} {axis}"))
         for axis, d in zip("xyz", defaults, strict=True)
     }
     return create_model(name, __base__=Section, **fields)
@@ -61,40 +69,53 @@ class BikeParams(Section):
 
     frame_mass_kg: float = P(
         0.49, 0.1, 3.0, 0.01, "kg",
-        "Frame with motor, electronics and road wheels, without ballast or flywheel.")
+        "Frame with motor, electronics and road wheels, without ballast or flywheel.",
+        label="Frame mass")
     frame_com_height_m: float = P(
         0.0859, 0.02, 0.4, 0.001, "m",
-        "Height of that frame's centre of mass above the ground.")
+        "Height of that frame's centre of mass above the ground.",
+        label="Frame centre-of-mass height")
     frame_inertia_kgm2: float = P(
         7.64e-4, 1e-5, 0.05, 1e-5, "kg·m²",
-        "The frame's own roll inertia about its centre of mass.")
+        "The frame's own roll inertia about its centre of mass.",
+        label="Frame roll inertia")
     ballast_mass_kg: float = P(
         0.09, 0.0, 1.0, 0.01, "kg",
-        "Dead weight (the battery) bolted low on the frame; lowers the centre of mass.")
+        "Dead weight (the battery) bolted low on the frame; lowers the centre of mass.",
+        label="Ballast mass")
     ballast_height_m: float = P(
         0.04, 0.0, 0.3, 0.005, "m",
-        "Height of the ballast above the ground.")
+        "Height of the ballast above the ground.",
+        label="Ballast height")
     wheel_radius_m: float = P(
-        0.06, 0.02, 0.15, 0.005, "m", "Radius of the aluminium reaction-wheel disc.")
+        0.06, 0.02, 0.15, 0.005, "m", "Radius of the aluminium reaction-wheel disc.",
+        label="Reaction-wheel radius")
     wheel_thickness_m: float = P(
-        0.005, 0.001, 0.03, 0.0005, "m", "Thickness of the reaction-wheel disc.")
+        0.005, 0.001, 0.03, 0.0005, "m", "Thickness of the reaction-wheel disc.",
+        label="Reaction-wheel thickness")
     wheel_density_kg_m3: float = P(
         2700.0, 500.0, 9000.0, 50.0, "kg/m³",
-        "Density of the disc's metal: 2700 aluminium, 7850 steel.")
+        "Density of the disc's metal: 2700 aluminium, 7850 steel.",
+        label="Reaction-wheel density")
     wheel_axle_height_m: float = P(
         0.12, 0.03, 0.4, 0.005, "m",
-        "Height of the reaction-wheel axle (the motor shaft) above the ground.")
+        "Height of the reaction-wheel axle (the motor shaft) above the ground.",
+        label="Reaction-wheel axle height")
     road_wheel_radius_m: float = P(
         0.02, 0.01, 0.05, 0.001, "m",
-        "Radius of the two road wheels (the document's 4 cm wheels, Ø40 mm).")
+        "Radius of the two road wheels (the document's 4 cm wheels, Ø40 mm).",
+        label="Road-wheel radius")
     chassis_width_m: float = P(
         0.06, 0.02, 0.2, 0.005, "m",
-        "Width of the chassis plate; its lower corner hits the ground when it falls.")
+        "Width of the chassis plate; its lower corner hits the ground when it falls.",
+        label="Chassis width")
     imu_height_m: float = P(
-        0.08, 0.0, 0.4, 0.005, "m", "Height of the GY-80 board above the ground.")
+        0.08, 0.0, 0.4, 0.005, "m", "Height of the GY-80 board above the ground.",
+        label="IMU height")
     imu_offset_deg: float = P(
         0.0, -10.0, 10.0, 0.1, "deg",
-        "How crooked the IMU is mounted: its reading is off by this angle.")
+        "How crooked the IMU is mounted: its reading is off by this angle.",
+        label="IMU mounting error")
 
     @property
     def wheel_mass_kg(self) -> float:
@@ -173,22 +194,29 @@ class MotorParams(Section):
     """The reaction-wheel gear motor (constants at the wheel) and its L298 driver."""
 
     k_t_nm_a: float = P(
-        0.0535, 0.005, 0.5, 0.0005, "N·m/A", "Torque constant: wheel torque per amp.")
+        0.0535, 0.005, 0.5, 0.0005, "N·m/A", "Torque constant: wheel torque per amp.",
+        label="Torque constant k_t", firmware=19)
     k_e_v_s_rad: float = P(
         0.069, 0.005, 0.5, 0.0005, "V·s/rad",
-        "Back-EMF constant: volts the spinning motor generates per rad/s.")
+        "Back-EMF constant: volts the spinning motor generates per rad/s.",
+        label="Back-EMF constant k_e", firmware=20)
     resistance_ohm: float = P(
-        2.18, 0.2, 20.0, 0.01, "Ω", "Winding resistance: limits the current at stall.")
+        2.18, 0.2, 20.0, 0.01, "Ω", "Winding resistance: limits the current at stall.",
+        label="Winding resistance R", firmware=21)
     viscous_friction_nm_s_rad: float = P(
         8e-5, 0.0, 2e-3, 1e-5, "N·m·s/rad",
-        "Bearing and gearbox drag on the wheel, per rad/s of spin relative to the frame.")
-    battery_v: float = P(12.0, 3.0, 24.0, 0.1, "V", "Battery voltage on the L298's supply.")
+        "Bearing and gearbox drag on the wheel, per rad/s of spin relative to the frame.",
+        label="Wheel friction b")
+    battery_v: float = P(12.0, 3.0, 24.0, 0.1, "V", "Battery voltage on the L298's supply.",
+        label="Battery voltage", firmware=22)
     l298_drop_v: float = P(
         2.0, 0.0, 4.0, 0.1, "V",
-        "Voltage lost in the L298's two saturated switches (1.8–3.2 V at 1 A).")
+        "Voltage lost in the L298's two saturated switches (1.8–3.2 V at 1 A).",
+        label="L298 voltage drop", firmware=23)
     current_limit_a: float = P(
         2.0, 0.1, 10.0, 0.1, "A",
-        "Most current the motor may draw: the L298's 2 A rating, enforced by the firmware.")
+        "Most current the motor may draw: the L298's 2 A rating, enforced by the firmware.",
+        label="Current limit", firmware=24)
 
     @property
     def supply_v(self) -> float:
@@ -210,23 +238,25 @@ class MotorParams(Section):
 
 
 Adxl345Bias = axis3("Adxl345Bias", (12.0, -20.0, 30.0), -200.0, 200.0, 1.0, "mg",
-                    "Accelerometer zero-g offset")
+                    "Accelerometer zero-g offset", "Zero-g offset")
 Adxl345Scale = axis3("Adxl345Scale", (1.5, -1.0, 2.0), -15.0, 15.0, 0.1, "%",
-                     "Accelerometer sensitivity error")
+                     "Accelerometer sensitivity error", "Sensitivity error")
 L3g4200dBias = axis3("L3g4200dBias", (1.2, -0.8, 0.5), -20.0, 20.0, 0.1, "dps",
-                     "Gyro zero-rate offset")
+                     "Gyro zero-rate offset", "Zero-rate offset")
 L3g4200dScale = axis3("L3g4200dScale", (1.0, -0.5, 0.8), -10.0, 10.0, 0.1, "%",
-                      "Gyro sensitivity error")
+                      "Gyro sensitivity error", "Sensitivity error")
 Hmc5883lBias = axis3("Hmc5883lBias", (40.0, -25.0, 15.0), -500.0, 500.0, 5.0, "mGa",
-                     "Magnetometer hard-iron offset")
+                     "Magnetometer hard-iron offset", "Hard-iron offset")
 
 
 class AccelParams(Section):
     """ADXL345, full resolution ±2 g: 256 LSB/g nominal, 10-bit counts."""
 
-    odr_hz: float = P(200.0, 6.25, 3200.0, 6.25, "Hz", "How often the chip updates its reading.")
+    odr_hz: float = P(200.0, 6.25, 3200.0, 6.25, "Hz", "How often the chip updates its reading.",
+        label="Data rate")
     noise_ug_rthz: float = P(
-        290.0, 0.0, 5000.0, 10.0, "µg/√Hz", "White-noise density (datasheet ≈ 290 µg/√Hz).")
+        290.0, 0.0, 5000.0, 10.0, "µg/√Hz", "White-noise density (datasheet ≈ 290 µg/√Hz).",
+        label="Noise density")
     bias: Adxl345Bias = Field(default_factory=Adxl345Bias)  # type: ignore[valid-type]
     scale_error: Adxl345Scale = Field(default_factory=Adxl345Scale)  # type: ignore[valid-type]
 
@@ -234,9 +264,11 @@ class AccelParams(Section):
 class GyroParams(Section):
     """L3G4200D at ±250 dps: 8.75 mdps per digit, 16-bit counts."""
 
-    odr_hz: float = P(400.0, 100.0, 800.0, 100.0, "Hz", "How often the chip updates its reading.")
+    odr_hz: float = P(400.0, 100.0, 800.0, 100.0, "Hz", "How often the chip updates its reading.",
+        label="Data rate")
     noise_dps_rthz: float = P(
-        0.03, 0.0, 1.0, 0.005, "dps/√Hz", "White-noise density of the rate reading.")
+        0.03, 0.0, 1.0, 0.005, "dps/√Hz", "White-noise density of the rate reading.",
+        label="Noise density")
     bias: L3g4200dBias = Field(default_factory=L3g4200dBias)  # type: ignore[valid-type]
     scale_error: L3g4200dScale = Field(default_factory=L3g4200dScale)  # type: ignore[valid-type]
 
@@ -244,16 +276,21 @@ class GyroParams(Section):
 class MagParams(Section):
     """HMC5883L at ±1.3 Ga: 1090 LSB/gauss, 12-bit counts, −4096 on overflow."""
 
-    odr_hz: float = P(75.0, 0.75, 75.0, 0.75, "Hz", "How often the chip updates its reading.")
-    noise_mga: float = P(2.0, 0.0, 50.0, 0.5, "mGa", "White noise on each axis, rms.")
+    odr_hz: float = P(75.0, 0.75, 75.0, 0.75, "Hz", "How often the chip updates its reading.",
+        label="Data rate")
+    noise_mga: float = P(2.0, 0.0, 50.0, 0.5, "mGa", "White noise on each axis, rms.",
+        label="Noise")
     bias: Hmc5883lBias = Field(default_factory=Hmc5883lBias)  # type: ignore[valid-type]
     field_north_ga: float = P(
-        0.2, -1.0, 1.0, 0.01, "Ga", "Earth field's horizontal part, along the bike's heading.")
+        0.2, -1.0, 1.0, 0.01, "Ga", "Earth field's horizontal part, along the bike's heading.",
+        label="Earth's field, northward")
     field_down_ga: float = P(
-        0.43, -1.0, 1.0, 0.01, "Ga", "Earth field's vertical part, pointing down.")
+        0.43, -1.0, 1.0, 0.01, "Ga", "Earth field's vertical part, pointing down.",
+        label="Earth's field, downward")
     motor_disturbance_mga_a: float = P(
         30.0, 0.0, 500.0, 5.0, "mGa/A",
-        "How much the motor's current swings the reading (its magnets are close by).")
+        "How much the motor's current swings the reading (its magnets are close by).",
+        label="Motor's stray field")
 
 
 class EncoderParams(Section):
@@ -262,17 +299,22 @@ class EncoderParams(Section):
     counts_per_rev: int = Field(
         400, ge=4, le=10000,
         description="Encoder counts per wheel turn (64 CPR × 6.25:1 gearbox on the 37D).",
-        json_schema_extra={"unit": "counts/rev", "step": 1},
+        json_schema_extra={"unit": "counts/rev", "step": 1,
+                           "label": "Encoder counts per turn", "firmware": 25},
     )
 
 
 class SensorParams(Section):
     """The GY-80 board and the motor encoder."""
 
-    accel: AccelParams = Field(default_factory=AccelParams)
-    gyro: GyroParams = Field(default_factory=GyroParams)
-    mag: MagParams = Field(default_factory=MagParams)
-    encoder: EncoderParams = Field(default_factory=EncoderParams)
+    accel: AccelParams = Field(default_factory=AccelParams,
+                              json_schema_extra={"group": "Accelerometer (ADXL345)"})
+    gyro: GyroParams = Field(default_factory=GyroParams,
+                            json_schema_extra={"group": "Gyro (L3G4200D)"})
+    mag: MagParams = Field(default_factory=MagParams,
+                          json_schema_extra={"group": "Magnetometer (HMC5883L)"})
+    encoder: EncoderParams = Field(default_factory=EncoderParams,
+                                  json_schema_extra={"group": "Wheel encoder"})
 
 
 class PhysicsParams(Section):
@@ -281,12 +323,14 @@ class PhysicsParams(Section):
     rate_hz: int = Field(
         1000, ge=1000, le=10000,
         description="Physics steps per simulated second; 1 kHz keeps a fall within 0.04%.",
-        json_schema_extra={"unit": "Hz", "step": 100},
+        json_schema_extra={"unit": "Hz", "step": 100,
+                           "label": "Physics rate"},
     )
     push_spread_steps: int = Field(
         5, ge=1, le=50,
         description="A push is spread as a force over this many steps so it arrives whole.",
-        json_schema_extra={"unit": "steps", "step": 1},
+        json_schema_extra={"unit": "steps", "step": 1,
+                           "label": "Push spread"},
     )
 
 

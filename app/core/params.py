@@ -22,19 +22,24 @@ from control.params import ControllerParams, EstimatorParams, FirmwareParams, Sa
 from sim.params import BikeParams, MotorParams, PhysicsParams, SensorParams, derived
 
 
+def _section(model: type[BaseModel], group: str) -> Any:
+    """A section of the tree, defaulting the panel folder (``group``) of its fields."""
+    return Field(default_factory=model, json_schema_extra={"group": group})
+
+
 class LabParams(BaseModel):
     """Every number that shapes one bike: its body, its brain and their timing."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
-    bike: BikeParams = Field(default_factory=BikeParams)
-    motor: MotorParams = Field(default_factory=MotorParams)
+    bike: BikeParams = _section(BikeParams, "Bike")
+    motor: MotorParams = _section(MotorParams, "Motor and bridge")
     sensors: SensorParams = Field(default_factory=SensorParams)
-    physics: PhysicsParams = Field(default_factory=PhysicsParams)
-    estimator: EstimatorParams = Field(default_factory=EstimatorParams)
-    controller: ControllerParams = Field(default_factory=ControllerParams)
-    safety: SafetyParams = Field(default_factory=SafetyParams)
-    firmware: FirmwareParams = Field(default_factory=FirmwareParams)
+    physics: PhysicsParams = _section(PhysicsParams, "Physics")
+    estimator: EstimatorParams = _section(EstimatorParams, "Estimator")
+    controller: ControllerParams = _section(ControllerParams, "Controller")
+    safety: SafetyParams = _section(SafetyParams, "Safety cut-off")
+    firmware: FirmwareParams = _section(FirmwareParams, "Stopping and watchdog")
 
     @model_validator(mode="after")
     def _rates_are_whole_multiples(self) -> LabParams:
@@ -71,6 +76,11 @@ class FieldInfo:
     unit: str
     description: str
     choices: tuple[str, ...] = ()
+    label: str = ""  # in words, the symbol after: "Lean gain Kp" (the unit is not in it)
+    group: str = ""  # the panel folder it sits in, e.g. "Controller", "Motor and bridge"
+    beginner: bool = False  # shown up front in a first lesson
+    firmware: int | None = None  # index in the robot's parameter table, None: not on the robot
+    firmware_choices: tuple[str, ...] = ()  # choices the firmware runs, where fewer than these
 
 
 def _bounds(info) -> tuple[float | None, float | None]:
@@ -81,16 +91,25 @@ def _bounds(info) -> tuple[float | None, float | None]:
     return lo, hi
 
 
-def fields(model: type[BaseModel] = LabParams, prefix: str = "") -> list[FieldInfo]:
-    """Every leaf field of the tree with its metadata, in declaration order."""
+def fields(model: type[BaseModel] = LabParams, prefix: str = "",
+           group: str = "") -> list[FieldInfo]:
+    """Every leaf field of the tree with its metadata, in declaration order.
+
+    A leaf's group is its own, else that of the nearest section above it. A leaf without a
+    label or a group is a schema error, raised here, so nothing downstream invents one.
+    """
     out: list[FieldInfo] = []
     for name, info in model.model_fields.items():
         dotted = f"{prefix}{name}"
         ann = info.annotation
-        if isinstance(ann, type) and issubclass(ann, BaseModel):
-            out.extend(fields(ann, dotted + "."))
-            continue
         extra = info.json_schema_extra if isinstance(info.json_schema_extra, dict) else {}
+        if isinstance(ann, type) and issubclass(ann, BaseModel):
+            out.extend(fields(ann, dotted + ".", str(extra.get("group", group))))
+            continue
+        label = str(extra.get("label", ""))
+        leaf_group = str(extra.get("group", group))
+        if not label or not leaf_group:
+            raise TypeError(f"schema field {dotted} needs a label and a group")
         lo, hi = _bounds(info)
         default = info.get_default(call_default_factory=True)
         choices = tuple(get_args(ann))
@@ -102,9 +121,13 @@ def fields(model: type[BaseModel] = LabParams, prefix: str = "") -> list[FieldIn
             kind = "int"
         else:
             kind = "float"
+        firmware = extra.get("firmware")
         out.append(FieldInfo(
             dotted, kind, default, lo, hi, extra.get("step"), str(extra.get("unit", "")),
             info.description or "", choices if kind == "choice" else (),
+            label, leaf_group, bool(extra.get("beginner", False)),
+            int(firmware) if firmware is not None else None,
+            tuple(extra.get("firmware_choices", ())),
         ))
     return out
 

@@ -25,42 +25,8 @@ from app.core.params import FieldInfo, fields
 FIRMWARE_RATE_HZ = 200
 """The firmware's fixed loop rate (controller.rate_hz is a simulation setting)."""
 
-ROBOT_FIELD_NAMES: tuple[str, ...] = (
-    "estimator.kind",
-    "estimator.accel_lowpass_alpha",
-    "estimator.complementary_alpha",
-    "estimator.accel_trust_window_g",
-    "estimator.wheel_speed_alpha",
-    "estimator.accel_calibration",
-    "estimator.gyro_calibration_s",
-    "controller.kind",
-    "controller.kp_nm_rad",
-    "controller.ki_nm_rad_s",
-    "controller.kd_nm_s_rad",
-    "controller.d_filter_hz",
-    "controller.kw_nm_s_rad",
-    "controller.integral_limit_nm",
-    "controller.output_limit_pct",
-    "controller.seed_gain_pwm_deg2",
-    "safety.tilt_cutoff_deg",
-    "safety.rearm_deg",
-    "safety.rearm_hold_s",
-    "motor.k_t_nm_a",
-    "motor.k_e_v_s_rad",
-    "motor.resistance_ohm",
-    "motor.battery_v",
-    "motor.l298_drop_v",
-    "motor.current_limit_a",
-    "sensors.encoder.counts_per_rev",
-    "firmware.stop_mode",
-    "firmware.watchdog_ms",
-)
-
-FIRMWARE_CHOICES: dict[str, tuple[str, ...]] = {
-    "estimator.kind": ("gravity", "gyro", "complementary"),
-    "controller.kind": ("off", "seed", "pid", "pid_wheel"),
-}
-"""The choices the firmware implements, where it implements fewer than the lab."""
+# Which leaves the firmware holds, in which index order, and which choices it runs: the
+# ``firmware`` and ``firmware_choices`` entries of each schema field (see FieldInfo).
 
 
 @dataclass(frozen=True)
@@ -100,11 +66,12 @@ class RobotField:
 
 def robot_fields() -> list[RobotField]:
     """The robot's parameters, in table order (the firmware's index order)."""
-    index = {f.name: f for f in fields()}
+    held = sorted((f for f in fields() if f.firmware is not None), key=lambda f: f.firmware)
+    if [f.firmware for f in held] != list(range(len(held))):
+        raise TypeError("the schema's firmware indices must run 0, 1, 2, ... without gaps")
     out = []
-    for name in ROBOT_FIELD_NAMES:
-        info = index[name]
-        choices = FIRMWARE_CHOICES.get(name, info.choices)
+    for info in held:
+        choices = info.firmware_choices or info.choices
         if info.kind == "choice":
             info = replace(info, lo=0.0, hi=float(len(choices) - 1))
         out.append(RobotField(info, tuple(choices)))

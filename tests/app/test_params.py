@@ -75,3 +75,42 @@ def test_every_numeric_field_has_bounds_a_step_a_unit_key_and_a_description():
 def test_derived_values_follow_their_inputs():
     heavy = apply_patch(LabParams(), {"bike": {"wheel_density_kg_m3": 7850.0}})
     assert heavy.derived()["wheel_spin_inertia_kgm2"] > 2.5 * LabParams().derived()["wheel_spin_inertia_kgm2"]
+
+
+def test_every_field_carries_its_label_and_group_in_the_schema():
+    infos = fields()
+    assert all(f.label and f.group for f in infos)
+    by_name = {f.name: f for f in infos}
+    assert by_name["controller.kw_nm_s_rad"].label == "Wheel-speed gain Kw"
+    assert by_name["sensors.accel.bias.y"].group == "Accelerometer (ADXL345)"
+    assert by_name["controller.lqr_max_torque_nm"].group == "LQR weights (Bryson)"
+    assert {f.name for f in infos if f.beginner} == {
+        "controller.kind", "controller.kp_nm_rad", "controller.kd_nm_s_rad",
+        "controller.kw_nm_s_rad", "estimator.complementary_alpha"}
+
+
+def test_a_field_without_its_label_cannot_fall_back_to_a_made_up_one():
+    """A renamed or new field must carry its own metadata: the tree refuses to list it."""
+    from pydantic import BaseModel, Field
+
+    class Renamed(BaseModel):
+        kp_renamed: float = Field(1.0, ge=0, le=2, json_schema_extra={"unit": "", "step": 0.1})
+
+    class Tree(BaseModel):
+        controller: Renamed = Field(default_factory=Renamed, json_schema_extra={"group": "C"})
+
+    with pytest.raises(TypeError, match=r"controller\.kp_renamed needs a label"):
+        fields(Tree)
+
+
+def test_the_firmware_table_is_the_schema_fields_marked_for_the_firmware():
+    from app.robot.table import robot_fields
+
+    table = robot_fields()
+    assert [f.name for f in table] == [f.name for f in sorted(
+        (f for f in fields() if f.firmware is not None), key=lambda f: f.firmware)]
+    assert len(table) == 28 and table[0].name == "estimator.kind"
+    kinds = {f.name: f.choices for f in table}
+    assert kinds["controller.kind"] == ("off", "seed", "pid", "pid_wheel")
+    assert "dcm" not in kinds["estimator.kind"]
+    assert not any(f.name.startswith("controller.lqr_") for f in table)
