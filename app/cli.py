@@ -11,12 +11,10 @@ A bad flag or value gets a one-line message on stderr and exit status 2.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import sys
 from collections.abc import Sequence
-from dataclasses import astuple
 
 from app.core.params import LabParams, ParamError, fields, flatten, with_assignments
 
@@ -128,7 +126,8 @@ def cmd_params(args: argparse.Namespace) -> int:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from app.core.simbike import Record, SimBike, run
+    from app.core.row import Row, csv_header, csv_line
+    from app.core.simbike import SimBike, run
 
     extra = []
     if args.controller:
@@ -142,11 +141,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             handle = open(args.csv, "w", newline="")  # noqa: SIM115 - closed below
         except OSError as exc:
             raise UsageError(f"bikelab simulate: cannot write {args.csv}: {exc.strerror}") from None
-        writer = csv.writer(handle)
-        writer.writerow(Record.CSV_COLUMNS)
+        handle.write(csv_header())
 
-        def on_record(rec: Record) -> None:
-            writer.writerow(_csv_row(astuple(rec)))
+        def on_record(row: Row) -> None:
+            handle.write(csv_line(row.values()))
     else:
         handle = None
         on_record = None
@@ -157,11 +155,6 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             handle.close()
     print(json.dumps(summary.as_dict(), indent=2))
     return 0
-
-
-def _csv_row(values: tuple) -> list:
-    return [int(v) if isinstance(v, bool) else (f"{v:.6g}" if isinstance(v, float) else v)
-            for v in values]
 
 
 def cmd_serve(args: argparse.Namespace) -> int:

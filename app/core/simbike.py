@@ -15,12 +15,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from app.core.params import LabParams
+from app.core.row import Row
 from control.brain import Brain, BrainConfig
 from control.calibration import Calibration, gyro_still
 from control.driver import MotorConstants
 from control.lqr import bryson, closed_loop_poles, lqr
 from sim.plant import SimPlant
 from sim.reference import linear_model
+
+_DEG = 180.0 / math.pi
 
 
 def motor_constants(p: LabParams) -> MotorConstants:
@@ -86,30 +89,6 @@ def boot_calibration(plant: SimPlant, p: LabParams) -> Calibration:
     return Calibration(sens, bias, gyro, source=source)
 
 
-@dataclass(slots=True)
-class Record:
-    """One control period, as the CSV and the plots see it."""
-
-    t_s: float
-    lean_deg: float
-    lean_est_deg: float
-    lean_rate_deg_s: float
-    wheel_speed_rad_s: float
-    wheel_speed_est_rad_s: float
-    pwm_duty: int
-    in1: int
-    in2: int
-    motor_current_a: float
-    motor_torque_nm: float
-    torque_demand_nm: float
-    armed: bool
-    fallen: bool
-
-    CSV_COLUMNS = ("t_s", "lean_deg", "lean_est_deg", "lean_rate_deg_s", "wheel_speed_rad_s",
-                   "wheel_speed_est_rad_s", "pwm_duty", "in1", "in2", "motor_current_a",
-                   "motor_torque_nm", "torque_demand_nm", "armed", "fallen")
-
-
 class SimBike:
     """A simulated plant and its brain, stepped one control period at a time."""
 
@@ -121,8 +100,16 @@ class SimBike:
         self.plant = SimPlant(p.bike, p.motor, p.sensors, p.physics, self.rng, lean_deg)
         self.calibration = boot_calibration(self.plant, p)
         self.brain = Brain(brain_config(p, self.calibration))
-        self.dt_control = 1.0 / p.controller.rate_hz
-        self.steps_per_control = p.steps_per_control
+
+    @property
+    def dt_control(self) -> float:
+        """The control period (s)."""
+        return 1.0 / self.params.controller.rate_hz
+
+    @property
+    def steps_per_control(self) -> int:
+        """Physics steps per control period."""
+        return self.params.steps_per_control
 
     def step(self) -> None:
         """Read sensors, run the brain, write the pins, run physics for one period."""
@@ -130,14 +117,19 @@ class SimBike:
         self.plant.command(command.in1, command.in2, command.pwm)
         self.plant.advance(self.steps_per_control)
 
-    def record(self) -> Record:
+    def row(self) -> Row:
+        """The period just run, as telemetry records it (takes the pushes' impulse)."""
         s = self.plant.state()
         b = self.brain
-        return Record(
-            s.t_s, math.degrees(s.lean_rad), math.degrees(b.lean_rad),
-            math.degrees(s.lean_rate_rad_s), s.wheel_speed_rad_s, b.wheel_speed_rad_s,
-            s.pwm, s.in1, s.in2, s.motor_current_a, s.motor_torque_nm, b.torque_demand_nm,
-            b.armed, s.fallen,
+        push_n = self.plant.world.take_pushed_ns() / self.dt_control
+        return Row(
+            t_s=s.t_s, lean_deg=s.lean_rad * _DEG, lean_est_deg=b.lean_rad * _DEG,
+            gravity_lean_deg=b.gravity_lean_rad * _DEG, lean_rate_deg_s=s.lean_rate_rad_s * _DEG,
+            wheel_speed_rad_s=s.wheel_speed_rad_s, wheel_speed_est_rad_s=b.wheel_speed_rad_s,
+            wheel_angle_rad=s.wheel_angle_rad, pwm_duty=s.pwm, in1=s.in1, in2=s.in2,
+            motor_current_a=s.motor_current_a, motor_torque_nm=s.motor_torque_nm,
+            torque_demand_nm=b.torque_demand_nm, current_limited=int(s.current_limited),
+            push_force_n=push_n, armed=int(b.armed), fallen=int(s.fallen), watchdog=0,
         )
 
 
@@ -168,7 +160,9 @@ def run(
     pushes: Iterable[tuple[float, float]] = (),
     on_record=None,
 ) -> Summary:
-    """Run headless as fast as possible; pushes are (time_s, impulse_ns)."""
+    """Run headless as fast as possible; pushes are (time_s, impulse_ns).
+
+    ``on_record`` gets the ``Row`` of every control period."""
     pending = sorted(pushes)
     summary = Summary()
     n_steps = round(duration_s / bike.dt_control)
@@ -184,9 +178,8 @@ def run(
             settled_at = None
             outside_since = t_push
         bike.step()
-        rec = bike.record() if on_record else None
         if on_record:
-            on_record(rec)
+            on_record(bike.row())
         state_lean = math.degrees(plant.world.lean_rad)
         a = abs(state_lean)
         summary.max_abs_lean_deg = max(summary.max_abs_lean_deg, a)

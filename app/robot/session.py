@@ -35,11 +35,12 @@ from typing import Any
 import numpy as np
 
 from app.core.params import LabParams, ParamError, apply_patch, fields, flatten, unflatten
+from app.core.row import FIELDS, NAN, Row
 from app.core.simbike import brain_config
 from app.robot import protocol as proto
 from app.robot.client import RobotClient, RobotError, RobotTimeout
 from app.robot.table import FIRMWARE_RATE_HZ, robot_fields
-from app.runtime.session import COLUMNS, HISTORY_S, SessionState
+from app.runtime.session import HISTORY_S, SessionState
 from app.runtime.telemetry import TelemetryRing
 from app.web.access import Refused
 from control.brain import Brain
@@ -147,7 +148,7 @@ class RobotSession:
         self.steps = 0
         self.created_at = self.last_seen = time.monotonic()
         self.calibration = Calibration(source="robot")
-        self.telemetry = TelemetryRing(COLUMNS, int(HISTORY_S * FIRMWARE_RATE_HZ))
+        self.telemetry = TelemetryRing(FIELDS, int(HISTORY_S * FIRMWARE_RATE_HZ))
         self.timeout_s, self.retries, self.ready_timeout_s = timeout_s, retries, ready_timeout_s
 
         self.client: RobotClient | None = None
@@ -388,10 +389,14 @@ class RobotSession:
             self._tel = tel
             self._wheel_angle += tel.wheel_speed_rad_s * dt
             self.steps += 1
-            self.telemetry.append((
-                self._t_s, tel.lean_deg, tel.lean_deg, tel.lean_deg, tel.lean_rate_dps,
-                tel.wheel_speed_rad_s, tel.wheel_speed_rad_s, tel.pwm, tel.in1, tel.in2, 0.0,
-                tel.torque_nm, tel.torque_nm, 0.0, float(tel.armed), 0.0))
+            self.telemetry.append(Row(
+                t_s=self._t_s, lean_deg=NAN, lean_est_deg=tel.lean_deg, gravity_lean_deg=NAN,
+                lean_rate_deg_s=tel.lean_rate_dps, wheel_speed_rad_s=tel.wheel_speed_rad_s,
+                wheel_speed_est_rad_s=tel.wheel_speed_rad_s, wheel_angle_rad=self._wheel_angle,
+                pwm_duty=tel.pwm, in1=tel.in1, in2=tel.in2, motor_current_a=NAN,
+                motor_torque_nm=tel.torque_nm, torque_demand_nm=tel.torque_nm,
+                current_limited=0, push_force_n=NAN, armed=int(tel.armed), fallen=0,
+                watchdog=0).values())
 
     def _on_raw(self, raw: proto.RawFrame) -> None:
         """Passthrough: raw counts in, the server brain's command straight back out."""
@@ -421,12 +426,16 @@ class RobotSession:
             self._raw = raw
             self._wheel_angle += brain.wheel_speed_rad_s * dt
             self.steps += 1
-            lean = math.degrees(brain.lean_rad)
-            self.telemetry.append((
-                self._t_s, lean, lean, math.degrees(brain.gravity_lean_rad),
-                math.degrees(brain.lean_rate_rad_s), brain.wheel_speed_rad_s,
-                brain.wheel_speed_rad_s, raw.pwm, raw.in1, raw.in2, 0.0,
-                brain.torque_demand_nm, brain.torque_demand_nm, 0.0, float(raw.flags & 1), 0.0))
+            self.telemetry.append(Row(
+                t_s=self._t_s, lean_deg=NAN, lean_est_deg=math.degrees(brain.lean_rad),
+                gravity_lean_deg=math.degrees(brain.gravity_lean_rad),
+                lean_rate_deg_s=math.degrees(brain.lean_rate_rad_s),
+                wheel_speed_rad_s=brain.wheel_speed_rad_s,
+                wheel_speed_est_rad_s=brain.wheel_speed_rad_s, wheel_angle_rad=self._wheel_angle,
+                pwm_duty=raw.pwm, in1=raw.in1, in2=raw.in2, motor_current_a=NAN,
+                motor_torque_nm=brain.torque_demand_nm, torque_demand_nm=brain.torque_demand_nm,
+                current_limited=0, push_force_n=NAN, armed=int(raw.flags & 1), fallen=0,
+                watchdog=int(bool(raw.flags & 2))).values())
 
     # ---- parameters ----------------------------------------------------------------------
     def _sync_params(self) -> None:

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from app.core.params import LabParams, apply_patch, flatten
+from app.core.row import FIELDS
 from app.core.simbike import SimBike, boot_calibration, brain_config
 from app.runtime.telemetry import TelemetryRing
 from app.web.access import Refused
@@ -30,15 +31,9 @@ from control.calibration import Calibration
 from sim.motor import bridge_switches
 from sim.plant import SimPlant
 
-COLUMNS = (
-    "t_s", "lean_deg", "lean_est_deg", "gravity_lean_deg", "lean_rate_deg_s",
-    "wheel_speed_rad_s", "wheel_speed_est_rad_s", "pwm_duty", "in1", "in2",
-    "motor_current_a", "motor_torque_nm", "torque_demand_nm", "push_force_n", "armed", "fallen",
-)
 HISTORY_S = 60.0
 SPEED_MIN, SPEED_MAX = 0.1, 1.0
 BODY_SECTIONS = ("bike", "motor", "sensors", "physics")
-_DEG = 180.0 / math.pi
 
 
 @dataclass
@@ -102,7 +97,7 @@ class Session:
         self._time_debt_s = 0.0
         self.bike = SimBike(self.params, seed=seed, lean_deg=lean_deg)
         self.calibration = self.bike.calibration
-        self.telemetry = TelemetryRing(COLUMNS, int(HISTORY_S * self.params.controller.rate_hz))
+        self.telemetry = TelemetryRing(FIELDS, int(HISTORY_S * self.params.controller.rate_hz))
         self.created_at = time.monotonic()
         self.last_seen = self.created_at
         self.steps = 0
@@ -292,17 +287,7 @@ class Session:
 
     # ---- internals ------------------------------------------------------------------
     def _record(self) -> None:
-        t, lean, rate, wheel, current, torque, in1, in2, pwm, _, fallen = (
-            self.bike.plant.readout())
-        # The mean push force over the period just run: a push lasts only a few steps.
-        push = self.bike.plant.world.take_pushed_ns() / self.bike.dt_control
-        b = self.bike.brain
-        deg = _DEG
-        self.telemetry.append((
-            t, lean * deg, b.lean_rad * deg, b.gravity_lean_rad * deg, rate * deg, wheel,
-            b.wheel_speed_rad_s, pwm, in1, in2, current, torque, b.torque_demand_nm, push,
-            1.0 if b.armed else 0.0, 1.0 if fallen else 0.0,
-        ))
+        self.telemetry.append(self.bike.row().values())
 
     def _install(self, new: LabParams) -> None:
         old = self.params
@@ -314,11 +299,9 @@ class Session:
             plant.carry_over(bike.plant)
             bike.plant = plant
         bike.params = new
-        bike.dt_control = 1.0 / new.controller.rate_hz
-        bike.steps_per_control = new.steps_per_control
         bike.brain.configure(brain_config(new, self.calibration))
         if new.controller.rate_hz != old.controller.rate_hz:
-            self.telemetry = TelemetryRing(COLUMNS, int(HISTORY_S * new.controller.rate_hz))
+            self.telemetry = TelemetryRing(FIELDS, int(HISTORY_S * new.controller.rate_hz))
         self.params = new
         self.params_version += 1
         self._notify()

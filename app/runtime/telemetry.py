@@ -6,10 +6,11 @@ bounded however long it runs. Writing a row costs one numpy row assignment.
 
 from __future__ import annotations
 
-import io
 from collections.abc import Sequence
 
 import numpy as np
+
+from app.core.row import FIELDS, to_csv
 
 
 class TelemetryRing:
@@ -86,7 +87,7 @@ class TelemetryRing:
         return rows[rows[:, col] >= rows[-1, col] - seconds]
 
     def to_csv(self, rows: np.ndarray) -> str:
-        out = io.StringIO()
-        out.write(",".join(self.columns) + "\n")
-        np.savetxt(out, rows, delimiter=",", fmt="%.6g")
-        return out.getvalue()
+        """``rows`` (``Row`` columns) as the one CSV layout, at full precision."""
+        if self.columns != FIELDS:
+            raise ValueError("only a ring of Row columns writes the telemetry CSV")
+        return to_csv(rows.tolist())

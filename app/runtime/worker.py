@@ -38,15 +38,14 @@ from typing import Any
 import numpy as np
 
 from app.core.params import LabParams
+from app.core.row import FIELDS, WIDTH, Row
 from app.runtime.loop import LoopStats, RealTimeLoop
-from app.runtime.session import COLUMNS, HISTORY_S, SPEED_MAX, SPEED_MIN, Session, SessionState
+from app.runtime.session import HISTORY_S, SPEED_MAX, SPEED_MIN, Session, SessionState
 from app.runtime.telemetry import TelemetryRing
 from control.calibration import Calibration
 from sim.motor import bridge_mode, bridge_switches
 
-# Each row the worker sends: the telemetry columns, then what a display needs besides.
-EXTRA = ("wheel_angle_rad", "current_limited")
-WIDTH = len(COLUMNS) + len(EXTRA)
+# Each row the worker sends is a ``Row``: WIDTH float64 values in its column order.
 STATS_EVERY_S = 0.5
 CREATE_TIMEOUT_S = 30.0
 COMMAND_TIMEOUT_S = 5.0
@@ -63,34 +62,32 @@ class _HostedSession(Session):
     """A Session that also keeps the rows it recorded since the last batch."""
 
     def __init__(self, *args, **kwargs) -> None:
-        self.outbox: list[tuple[float, float]] = []  # per new row: what the ring lacks
+        self.outbox = 0  # rows recorded since the last batch
         self.cleared = 0  # the new ring's capacity when the history was wiped, else 0
         super().__init__(*args, **kwargs)
 
     def _record(self) -> None:
         super()._record()
-        plant = self.bike.plant
-        self.outbox.append((plant.world.wheel_angle_rad, 1.0 if plant.motor.limited else 0.0))
+        self.outbox += 1
 
     def take(self) -> tuple[np.ndarray, int]:
-        """The rows recorded since the last call (with their extras), under the lock."""
-        extras, self.outbox = self.outbox, []
+        """The rows recorded since the last call, under the lock."""
+        n, self.outbox = min(self.outbox, len(self.telemetry)), 0
         cleared, self.cleared = self.cleared, 0
-        n = min(len(extras), len(self.telemetry))
         if n == 0:
             return _EMPTY, cleared
-        return np.hstack((self.telemetry.last_rows(n), extras[-n:])), cleared
+        return self.telemetry.last_rows(n), cleared
 
     def _install(self, new: LabParams) -> None:
         ring = self.telemetry
         super()._install(new)
         if self.telemetry is not ring:  # a new control rate: the history starts again
-            self.outbox.clear()
+            self.outbox = 0
             self.cleared = self.telemetry.capacity
 
     def reset(self, lean_deg: float = 0.0, operator: bool = True) -> None:
         with self.lock:
-            self.outbox.clear()
+            self.outbox = 0
             self.cleared = self.telemetry.capacity
             super().reset(lean_deg, operator)
 
@@ -371,7 +368,7 @@ class RemoteSession:
         self._worker_version = 0
         self.paused = False
         self.speed = 1.0
-        self.telemetry = TelemetryRing(COLUMNS, int(HISTORY_S * self.params.controller.rate_hz))
+        self.telemetry = TelemetryRing(FIELDS, int(HISTORY_S * self.params.controller.rate_hz))
         self._latest: np.ndarray | None = None
         self.created_at = time.monotonic()
         self.last_seen = self.created_at
@@ -394,11 +391,11 @@ class RemoteSession:
         with self._data_lock:
             if cleared:
                 if cleared != self.telemetry.capacity:
-                    self.telemetry = TelemetryRing(COLUMNS, cleared)
+                    self.telemetry = TelemetryRing(FIELDS, cleared)
                 else:
                     self.telemetry.clear()
             if len(rows):
-                self.telemetry.extend(rows[:, :len(COLUMNS)])
+                self.telemetry.extend(rows)
                 self._latest = rows[-1].copy()
             self.paused = paused
             self._worker_version = version
@@ -485,24 +482,24 @@ class RemoteSession:
             paused, version = self.paused, self._worker_version
         if r is None:
             r = np.zeros(WIDTH)
+        row = Row.of(r)
         p = self.params
         no_load = p.motor.no_load_speed_rad_s
-        pwm, in1, in2 = int(r[7]), int(r[8]), int(r[9])
-        fallen, armed, limited = r[15] > 0.5, r[14] > 0.5, r[17] > 0.5
-        shown = SimpleNamespace(fallen=fallen, wheel_speed_rad_s=float(r[5]),
-                                current_limited=limited)
+        pwm, in1, in2 = row.pwm_duty, row.in1, row.in2
+        shown = SimpleNamespace(fallen=bool(row.fallen), wheel_speed_rad_s=row.wheel_speed_rad_s,
+                                current_limited=bool(row.current_limited))
         return SessionState(
-            session_id=self.id, t_s=float(r[0]), lean_deg=float(r[1]),
-            lean_est_deg=float(r[2]), gravity_lean_deg=float(r[3]),
-            lean_rate_deg_s=float(r[4]), wheel_speed_rad_s=float(r[5]),
-            wheel_speed_est_rad_s=float(r[6]), wheel_angle_rad=float(r[16]),
+            session_id=self.id, t_s=row.t_s, lean_deg=row.lean_deg,
+            lean_est_deg=row.lean_est_deg, gravity_lean_deg=row.gravity_lean_deg,
+            lean_rate_deg_s=row.lean_rate_deg_s, wheel_speed_rad_s=row.wheel_speed_rad_s,
+            wheel_speed_est_rad_s=row.wheel_speed_est_rad_s, wheel_angle_rad=row.wheel_angle_rad,
             wheel_no_load_speed_rad_s=no_load, pwm_duty=pwm, in1=in1, in2=in2,
             bridge=bridge_mode(in1, in2, pwm), switches=bridge_switches(in1, in2, pwm),
-            motor_current_a=float(r[10]), motor_torque_nm=float(r[11]),
-            torque_demand_nm=float(r[12]), current_limited=bool(limited),
-            push_force_n=float(r[13]), fallen=bool(fallen), armed=bool(armed),
+            motor_current_a=row.motor_current_a, motor_torque_nm=row.motor_torque_nm,
+            torque_demand_nm=row.torque_demand_nm, current_limited=bool(row.current_limited),
+            push_force_n=row.push_force_n, fallen=bool(row.fallen), armed=bool(row.armed),
             paused=paused, speed=self.speed,
-            status=Session._status(self, shown, armed, no_load),
+            status=Session._status(self, shown, bool(row.armed), no_load),
             controller=p.controller.kind, estimator=p.estimator.kind,
             params_version=version,
         )

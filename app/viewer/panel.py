@@ -24,8 +24,9 @@ import viser
 
 from app.core import experiments
 from app.core.params import FieldInfo, LabParams, ParamError, fields, flatten, unflatten
+from app.core.row import INDEX as COL
 from app.core.simbike import lqr_design
-from app.runtime.session import COLUMNS, Session, SessionState
+from app.runtime.session import Session, SessionState
 
 PLOT_SECONDS = 10.0
 PLOT_POINTS = 300
@@ -110,7 +111,6 @@ BRIDGE_ROWS = (
     ((0, 1, 0, 1), "Motor brakes"),
     ((1, 0, 1, 0), "Motor brakes"),
 )
-COL = {name: i for i, name in enumerate(COLUMNS)}
 
 
 def label_for(info: FieldInfo) -> str:

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from app.core.params import ParamError
-from app.runtime.session import COLUMNS
+from app.core.row import FIELDS
 from app.runtime.worker import SimHost
 
 
@@ -73,7 +73,7 @@ def test_push_moves_the_bike_and_it_recovers(host):
     assert peak > 0.5
     assert wait_for(lambda: abs(s.state().lean_deg) < 1.0 and not s.state().fallen, 5.0)
     rows = s.history(2.0)
-    assert np.abs(rows[:, COLUMNS.index("push_force_n")]).max() > 0
+    assert np.abs(rows[:, FIELDS.index("push_force_n")]).max() > 0
 
 
 def test_reset_pause_and_exact_steps(host):
@@ -99,11 +99,11 @@ def test_history_rows_and_csv(host):
     s = host.session(seed=15, session_id="csv")
     assert wait_for(lambda: len(s.history()) > 100)
     rows = s.history(0.5)
-    assert rows.shape[1] == len(COLUMNS)
+    assert rows.shape[1] == len(FIELDS)
     dt = np.diff(rows[:, 0])
     assert np.allclose(dt, s.bike.dt_control)  # no row lost or doubled
     text = s.telemetry.to_csv(rows)
-    assert text.splitlines()[0] == ",".join(COLUMNS)
+    assert text.splitlines()[0] == ",".join(FIELDS)
 
 
 def test_sessions_are_isolated(host):

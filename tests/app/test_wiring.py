@@ -6,7 +6,8 @@ from __future__ import annotations
 import pytest
 
 from app.core.params import LabParams, with_assignments
-from app.core.simbike import Record, SimBike, run
+from app.core.row import FIELDS, Row
+from app.core.simbike import SimBike, run
 
 NO_LOAD = LabParams().derived()["wheel_no_load_speed_rad_s"]
 
@@ -35,7 +36,7 @@ def test_default_controller_recovers_from_a_push_and_settles(impulse_ns):
 
 
 def test_angle_only_pid_lets_the_wheel_run_away_and_falls():
-    records: list[Record] = []
+    records: list[Row] = []
     s = run(SimBike(params("controller.kind=pid", "bike.imu_offset_deg=1"), seed=0), 15.0,
             on_record=records.append)
     assert s.fell and s.fall_time_s < 10.0
@@ -46,7 +47,7 @@ def test_angle_only_pid_lets_the_wheel_run_away_and_falls():
 
 
 def test_seed_controller_runs_but_cannot_hold_the_bike():
-    records: list[Record] = []
+    records: list[Row] = []
     s = run(SimBike(params("controller.kind=seed"), seed=0, lean_deg=2.0), 5.0, on_record=records.append)
     assert any(r.pwm_duty > 0 for r in records)  # it did drive the motor
     assert s.fell
@@ -60,7 +61,7 @@ def test_controller_off_falls_like_a_stick():
 def trajectory(p: LabParams, seed: int, seconds: float = 3.0) -> list[tuple]:
     out: list[tuple] = []
     run(SimBike(p, seed=seed, lean_deg=2.0), seconds, pushes=[(1.0, 0.03)],
-        on_record=lambda r: out.append(tuple(getattr(r, c) for c in Record.CSV_COLUMNS)))
+        on_record=lambda r: out.append(r.values()))
     return out
 
 
@@ -77,7 +78,7 @@ def test_different_seeds_give_different_trajectories():
     a, b = trajectory(p, 1), trajectory(p, 2)
     assert a != b
     # ...in the sensed quantities, not just by a hair somewhere.
-    lean_est = Record.CSV_COLUMNS.index("lean_est_deg")
+    lean_est = FIELDS.index("lean_est_deg")
     assert sum(x[lean_est] != y[lean_est] for x, y in zip(a, b, strict=True)) > 500
 
 
