@@ -2,7 +2,7 @@
 
 A bike standing upright at rest is pushed at the wheel-axle height (``SimPlant.push``'s
 default) with an impulse J (N·s). The push gives the frame a lean rate θ̇₀ = J·h/J_p.
-No controller can save the bike once |θ̇ + λ·θ| ≥ τ_max/(J_p·λ) (REFERENCE.md §5), so the
+No controller can save the bike once |θ̇ + λ·θ| ≥ τ_max/(J_p·λ) (docs/physics.md#recovery), so the
 largest impulse physics allows is J_lim = J_p·ω_lim/h with ω_lim = τ_max/(J_p·λ).
 
 For each seed, bisection over J finds the largest impulse survived (the bike has not fallen

@@ -47,7 +47,7 @@ def _unit(v: Sequence[float]) -> Vec | None:
 
 
 def renormalize(i: Vec, j: Vec) -> tuple[Vec, Vec, Vec]:
-    """Make I, J orthogonal (sharing the error), K = I × J, then unit rows (REFERENCE §6)."""
+    """Make I, J orthogonal (sharing the error), K = I × J, then unit rows (docs/physics.md#dcm)."""
     e = dot(i, j)
     i2 = (i[0] - 0.5 * e * j[0], i[1] - 0.5 * e * j[1], i[2] - 0.5 * e * j[2])
     j2 = (j[0] - 0.5 * e * i[0], j[1] - 0.5 * e * i[1], j[2] - 0.5 * e * i[2])

@@ -9,7 +9,7 @@ Model
     - the *reaction wheel*, pinned to the frame at its axle height, free to spin.
 
     The motor puts +τ on the wheel and −τ on the frame every step. Gravity does the rest.
-    Equations (REFERENCE.md §1): J_p·θ̈ = m·g·l·sin θ − τ, I_w·(θ̈ + φ̈) = τ.
+    Equations (docs/physics.md#pendulum): J_p·θ̈ = m·g·l·sin θ − τ, I_w·(θ̈ + φ̈) = τ.
 
 Coordinates and signs
     x to the right, y up, seen from behind. Angles are counter-clockwise positive, so a

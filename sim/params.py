@@ -5,7 +5,7 @@ a default, a slider step and a one-line description a learner can read. NaN and 
 are refused. Derived quantities (inertia about the contact line, m·g·l, the unstable pole,
 motor limits) are properties, computed from the inputs every time, never stored.
 
-The defaults are the robot of the design document as REFERENCE.md §2 builds it: a 0.73 kg
+The defaults are the robot of the design document as docs/physics.md#robot builds it: a 0.73 kg
 aluminium frame on Ø40 mm wheels, a Pololu 37D 12 V 6.25:1 gear motor driving a 120 mm
 aluminium disc through an L298, and a GY-80 IMU on top of the electronics.
 """

@@ -6,7 +6,7 @@ States, inputs, parameters (python-control style header)
     u = τ             motor torque on the wheel (N·m); the frame gets −τ
     params            BikeParams (J_p, I_w, m·g·l)
 
-Dynamics (REFERENCE.md §1)
+Dynamics (docs/physics.md#pendulum)
     J_p·θ̈ = m·g·l·sin θ − τ
     φ̈ = τ·(1/I_w + 1/J_p) − (m·g·l/J_p)·sin θ
 

@@ -3,7 +3,7 @@
 ``serial_for_url`` takes a device path (a real robot, or fakebot's pseudo-terminal) or
 ``socket://HOST:PORT`` (fakebot on TCP).
 
-What it guarantees (REFERENCE.md §7, docs/protocol.md):
+What it guarantees (docs/protocol.md):
 - ``connect()`` waits for READY (asking with HELLO if the robot did not reset on open),
   then reads every value back with LIST; nothing is trusted before that.
 - Every request carries a sequence number and has a timeout; a request that times out is

@@ -4,7 +4,7 @@ One table feeds the firmware's ``limits.h`` (through ``app.robot.gen_limits``), 
 the host client, so a limit is written once: in the pydantic schema.
 
 Most entries are leaves of ``app.core.params.LabParams`` under their dotted names. Two are the
-firmware's own and live in ``FirmwareParams`` below, under ``firmware.``:
+firmware's own and live in ``control.params.FirmwareParams``, under ``firmware.``:
 
 | name                 | meaning                                                        |
 |----------------------|----------------------------------------------------------------|
