@@ -17,7 +17,7 @@ What each chip reads
     | encoder   | wheel angle relative to the frame               | counts/rev   | int32             |
 
     The accelerometer sees the kinematic acceleration of its mount point, not just gravity
-    (REFERENCE.md §1): f_y = g·sin ψ − h·θ̈ (at zero offset), f_z = g·cos ψ − h·θ̇².
+    (docs/physics.md#imu): f_y = g·sin ψ − h·θ̈ (at zero offset), f_z = g·cos ψ − h·θ̇².
 
 Errors
     Each axis has a bias, a scale error, white noise (density × √(ODR/2)), quantisation to
