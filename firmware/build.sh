@@ -4,11 +4,21 @@
 # fit the Micro: 28,672 B of flash (the bootloader takes the rest) and 2,560 B of RAM, of
 # which STACK_RESERVE is kept free for the stack.
 #
-#   firmware/build.sh            -> firmware/build/avr/bikelab.hex
+#   firmware/build.sh            -> firmware/build/avr/bikelab.hex (and .elf): the Micro's
+#   firmware/build.sh --pil      -> firmware/build/pil/bikelab.elf: the same sources with one
+#                                   flag, BIKELAB_PIL, that moves the protocol from the native
+#                                   USB Serial to Serial1 (USART1), for the AVR emulator
+#                                   (docs/firmware.md)
 set -eu
 HERE=$(cd "$(dirname "$0")" && pwd)
 AVR=${ARDUINO_AVR:-/usr/share/arduino/hardware/arduino/avr}
-OUT=${OUT:-$HERE/build/avr}
+FLAG=""
+case "${1:-}" in
+  "") ;;
+  --pil) FLAG="-DBIKELAB_PIL" ;;
+  *) echo "build.sh: unknown option ${1} (expected nothing or --pil)" >&2; exit 2 ;;
+esac
+if [ -n "$FLAG" ]; then OUT=${OUT:-$HERE/build/pil}; else OUT=${OUT:-$HERE/build/avr}; fi
 FLASH_MAX=28672
 RAM_MAX=2560
 STACK_RESERVE=${STACK_RESERVE:-512}
@@ -19,7 +29,7 @@ done
 [ -d "$AVR/cores/arduino" ] || { echo "build.sh: no Arduino core at $AVR (apt-get install arduino-core-avr)" >&2; exit 2; }
 
 mkdir -p "$OUT"
-MCU="-mmcu=atmega32u4 -DF_CPU=16000000L -DARDUINO=10807 -DARDUINO_AVR_MICRO -DARDUINO_ARCH_AVR -DUSB_VID=0x2341 -DUSB_PID=0x8037"
+MCU="-mmcu=atmega32u4 -DF_CPU=16000000L -DARDUINO=10807 -DARDUINO_AVR_MICRO -DARDUINO_ARCH_AVR -DUSB_VID=0x2341 -DUSB_PID=0x8037 $FLAG"
 USB=('-DUSB_MANUFACTURER="Unknown"' '-DUSB_PRODUCT="Arduino Micro"')
 INC="-I$AVR/cores/arduino -I$AVR/variants/micro -I$AVR/libraries/Wire/src -I$AVR/libraries/Wire/src/utility -I$HERE/core"
 COMMON="-Os -g -mcall-prologues -mrelax -flto -ffunction-sections -fdata-sections -MMD -DDECIMAL_DIG=17"
@@ -65,6 +75,7 @@ flash=$((text + data)); ram=$((data + bss))
 echo "flash: $flash of $FLASH_MAX bytes ($((100 * flash / FLASH_MAX))%)"
 echo "ram:   $ram of $RAM_MAX bytes ($((100 * ram / RAM_MAX))%), $((RAM_MAX - ram)) left for the stack (need $STACK_RESERVE)"
 echo "hex:   $OUT/bikelab.hex"
+echo "elf:   $OUT/bikelab.elf"
 status=0
 [ "$flash" -le "$FLASH_MAX" ] || { echo "build.sh: flash over the Micro's limit" >&2; status=1; }
 [ $((ram + STACK_RESERVE)) -le "$RAM_MAX" ] || { echo "build.sh: RAM leaves less than $STACK_RESERVE B for the stack" >&2; status=1; }

@@ -27,11 +27,24 @@ static const uint8_t PIN_ENC_A = 7;   // INT6
 static const uint8_t PIN_ENC_B = 0;   // read in the interrupt for the direction
 
 static const uint8_t ADXL345 = 0x53, L3G4200D = 0x69, HMC5883L = 0x1E;
+
+// The host link. The Micro's Serial is its native USB port (the baud rate is ignored).
+// BIKELAB_PIL (firmware/build.sh --pil) moves the protocol to Serial1, the ATmega32U4's
+// USART1 on D0/D1, at 1 Mbaud (UBRR 1 with U2X: exact at 16 MHz), because the AVR
+// emulator that runs this binary models the USART but not the USB controller. Nothing
+// else in the binary changes.
+#ifdef BIKELAB_PIL
+#define HOST Serial1
+static const uint32_t HOST_BAUD = 1000000UL;
+#else
+#define HOST Serial
+static const uint32_t HOST_BAUD = 115200UL;
+#endif
 static const uint32_t PERIOD_US = 1000000UL / BIKELAB_RATE_HZ;
 
 class BoardIo : public Io {
  public:
-  void write(const char* data, uint8_t n) override { Serial.write((const uint8_t*)data, n); }
+  void write(const char* data, uint8_t n) override { HOST.write((const uint8_t*)data, n); }
   void eeprom_read(uint16_t addr, void* dst, uint16_t n) override {
     eeprom_read_block(dst, (const void*)addr, n);
   }
@@ -118,7 +131,7 @@ void setup() {
   pinMode(PIN_ENC_A, INPUT_PULLUP);
   pinMode(PIN_ENC_B, INPUT_PULLUP);
   attachInterrupt(digitalPinToInterrupt(PIN_ENC_A), on_encoder, CHANGE);
-  Serial.begin(115200);
+  HOST.begin(HOST_BAUD);
   imu_begin();
   robot.begin();
 
@@ -140,7 +153,7 @@ void setup() {
 void loop() {
   static uint32_t next = micros();
   static RawSample s = {};
-  while (Serial.available() > 0) robot.feed((uint8_t)Serial.read(), millis());
+  while (HOST.available() > 0) robot.feed((uint8_t)HOST.read(), millis());
   if ((int32_t)(micros() - next) < 0) return;
   next += PERIOD_US;
   if ((int32_t)(micros() - next) > (int32_t)PERIOD_US) next = micros() + PERIOD_US;  // overrun: skip ahead
