@@ -35,7 +35,7 @@ from app.runtime.registry import CapacityError, SessionRegistry
 from app.runtime.session import Session
 from app.runtime.worker import SimHost
 from app.viewer.lab3d import Lab3D
-from app.viewer.robot_panel import add_robot_folder
+from app.viewer.panel.robot import add_robot_folder
 from app.web.access import SessionView, is_loopback, presented_token, token_matches
 from app.web.api import SESSION_COOKIE, include_routers
 from app.web.robot_api import router as robot_router

@@ -95,20 +95,21 @@ def test_panel_is_generated_from_the_schema_and_drives_the_session(rig: Rig):
     probe = Probe(rig.port)
     session = rig.sessions[0]
     try:
-        kp = probe.wait_for(lambda _: _try(lambda: probe.gui("Kp")))
-        assert kp["props"]["label"].startswith("Kp (N·m/rad)")
+        kp = probe.wait_for(lambda _: _try(lambda: probe.gui("Lean gain Kp")))
+        assert kp["props"]["label"] == "Lean gain Kp (N·m/rad)"
         assert kp["props"]["min"] == 0.0 and kp["props"]["max"] == 10.0
         mgl = session.params.derived()["min_kp_nm_rad"]
         assert any(abs(mark["value"] - round(mgl, 2)) < 1e-9 for mark in kp["props"]["_marks"])
         assert "m·g·l" in (kp["props"]["hint"] or "")
         probe.wait_for(lambda _: any(f"Kp must exceed **{mgl:.2f} N·m/rad**" in c
                                      for c in probe.markdown_contents()))
-        for label in ("Kd", "Ki", "Kw", "Seed constant", "Low-pass", "k_t", "Battery",
-                      "Current limit", "Frame mass", "Ballast h"):
+        for label in ("Lean-rate gain Kd", "Integral gain Ki", "Wheel-speed gain Kw",
+                      "Seed law gain c", "Accelerometer smoothing α", "Torque constant k_t",
+                      "Battery voltage", "Current limit", "Frame mass", "Ballast height"):
             probe.gui(label)
-        probe.gui("Frame inertia", "GuiNumberMessage")  # spans decades: typed, not slid
+        probe.gui("Frame roll inertia", "GuiNumberMessage")  # spans decades: typed, not slid
         probe.gui("Controller", "GuiDropdownMessage")
-        probe.gui("Estimator", "GuiDropdownMessage")
+        probe.gui("Lean estimator", "GuiDropdownMessage")
         assert any(m["type"] == "GuiUplotMessage" for m in probe.snapshot())
         probe.wait_for(lambda _: any("| S1 | S2 | S3 | S4 | Result |" in c
                                      for c in probe.markdown_contents()))
@@ -123,7 +124,7 @@ def test_panel_is_generated_from_the_schema_and_drives_the_session(rig: Rig):
                        timeout=3.0)
 
         # A refused value changes nothing, says why, and the slider snaps back.
-        rate = probe.gui("Loop rate")
+        rate = probe.gui("Control loop rate")
         before = session.params_version
         sent_at = len(probe.snapshot())
         probe.send(_messages.GuiUpdateMessage(rate["uuid"], {"value": 210}))
@@ -138,7 +139,7 @@ def test_panel_is_generated_from_the_schema_and_drives_the_session(rig: Rig):
             and m["updates"].get("value") == 200 for m in ms[sent_at:]), timeout=3.0)
 
         # A change made elsewhere (the API) moves the control.
-        kd = probe.gui("Kd")
+        kd = probe.gui("Lean-rate gain Kd")
         session.update_params({"controller": {"kd_nm_s_rad": 0.123}})
         probe.wait_for(lambda _: probe.gui_value(kd["uuid"]) == 0.123, timeout=3.0)
     finally:

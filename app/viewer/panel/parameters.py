@@ -1,0 +1,225 @@
+"""Parameter controls: one slider, number box, dropdown or checkbox per schema field.
+
+Every parameter in ``app.core.params.fields()`` becomes a control with its label, bounds,
+step and unit from the schema and its one-line description as the hint. A change goes to
+``Session.update_params`` at once, so it lands within one control period. A value the
+session refuses leaves a message and the control snaps back to the value in force. When
+parameters change elsewhere (the HTTP API, another browser), ``sync`` moves the controls
+to follow, unless the learner is in the middle of changing one.
+
+Callbacks are plain ``def``: viser runs them on its thread pool, concurrently and possibly
+out of order. Each takes the lock and applies the control's *current* value, so the last
+one to run always leaves the newest value in force.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import viser
+
+from app.core.params import FieldInfo, LabParams, ParamError, fields, flatten, unflatten
+from app.core.simbike import lqr_design
+
+TOUCH_GRACE_S = 0.5  # a control touched this recently is mid-update: don't yank it
+# The controller's folders sit on the Lab tab; every other group is a folder of the
+# Parameters tab, in schema order. Labels, groups and the beginner flag are the schema's.
+CONTROLLER_GROUPS = ("Controller", "Timing and limits", "LQR weights (Bryson)")
+
+
+def label_for(info: FieldInfo) -> str:
+    """The schema's label with the unit, e.g. 'Lean gain Kp (N·m/rad)'."""
+    return f"{info.label} ({info.unit})" if info.unit else info.label
+
+
+def hint_for(info: FieldInfo) -> str:
+    """The schema's one-liner, plus the allowed range."""
+    if info.kind == "choice":
+        return info.description
+    rng = f"{info.lo:g} to {info.hi:g} {info.unit}".rstrip()
+    return f"{info.description} Range {rng}."
+
+
+def wants_number_box(info: FieldInfo) -> bool:
+    """Ranges spanning decades (or thousands of steps) are typed, not slid."""
+    if info.lo is None or info.hi is None or not info.step:
+        return True
+    if info.lo > 0 and info.hi / info.lo >= 1000:
+        return True
+    return (info.hi - info.lo) / info.step > 2000
+
+
+def set_text(handle, text: str) -> None:
+    """Send a markdown's content only when it changed (every send costs every client)."""
+    if handle.content != text:
+        handle.content = text
+
+
+def sync_control(handle, value) -> bool:
+    """Move a control to ``value`` unless the learner is mid-change on it."""
+    if handle.value == value:
+        return True
+    if time.time() - handle.update_timestamp < TOUCH_GRACE_S:
+        return False
+    handle.value = value  # our own write: the callback sees client None and skips
+    return True
+
+
+class ParameterControls:
+    """The schema's controls in one client's panel, and the readouts that explain them."""
+
+    def __init__(self, client: viser.ClientHandle, session,
+                 show_error: Callable[[str], None]) -> None:
+        self.client = client
+        self.gui = client.gui
+        self.session = session
+        self.show_error = show_error
+        self.infos = {f.name: f for f in fields()}
+        self.inputs: dict[str, Any] = {}
+        self.lock = threading.Lock()
+        self._synced_version = -1
+        self._dirty = True
+        self.kp_note = self.lqr_text = self.derived = None
+
+    # ---- building ---------------------------------------------------------------------
+    def group(self, group: str) -> list[str]:
+        return [n for n, f in self.infos.items() if f.group == group]
+
+    def build_controller(self, guard: Callable) -> None:
+        """The controller's folders (the Lab tab)."""
+        gui = self.gui
+        with gui.add_folder("Controller"):
+            for name in self.group("Controller"):
+                self.add_field(name)
+                if name == "controller.kp_nm_rad":
+                    self.kp_note = gui.add_markdown("")
+            with gui.add_folder("Timing and limits", expand_by_default=False):
+                for name in self.group("Timing and limits"):
+                    self.add_field(name)
+            with gui.add_folder("LQR weights (Bryson)", expand_by_default=False):
+                for name in self.group("LQR weights (Bryson)"):
+                    self.add_field(name)
+                self.lqr_text = gui.add_markdown("")
+                self.lqr_copy = gui.add_button(
+                    "Use the LQR gains as Kp, Kd, Kw",
+                    hint="Copy the optimal gains into the PID-plus-wheel controller.")
+                self.lqr_copy.on_click(guard(self._on_copy_lqr))
+
+    def build_sections(self) -> None:
+        """Every other group as a folder (the Parameters tab)."""
+        gui = self.gui
+        groups = dict.fromkeys(f.group for f in self.infos.values())
+        for title in (g for g in groups if g not in CONTROLLER_GROUPS):
+            with gui.add_folder(title, expand_by_default=title == "Estimator"):
+                for name in self.group(title):
+                    self.add_field(name)
+                if title == "Bike":
+                    self.derived = gui.add_markdown("")
+
+    def add_field(self, name: str) -> None:
+        info = self.infos[name]
+        value = self._current_flat()[name]
+        label, hint = label_for(info), hint_for(info)
+        gui = self.gui
+        if info.kind == "choice":
+            handle = gui.add_dropdown(label, info.choices, initial_value=value, hint=hint)
+        elif info.kind == "bool":
+            handle = gui.add_checkbox(label, bool(value), hint=hint)
+        elif wants_number_box(info):
+            handle = gui.add_number(label, value, min=info.lo, max=info.hi, step=info.step,
+                                    hint=hint)
+        else:
+            lo, hi, step = info.lo, info.hi, info.step
+            if info.kind == "int":
+                lo, hi, step = int(lo), int(hi), int(step)
+            marks = None
+            if name == "controller.kp_nm_rad":
+                marks = ((round(self._mgl(), 2), "m·g·l"), (hi, f"{hi:g}"))
+            handle = gui.add_slider(label, lo, hi, step, value, hint=hint, marks=marks)
+        handle.on_update(self._field_callback(name, handle))
+        self.inputs[name] = handle
+
+    def _field_callback(self, name: str, handle) -> Callable:
+        def on_update(event: viser.GuiEvent) -> None:
+            if event.client is None:  # our own write-back, not the learner
+                return
+            with self.lock:
+                self._apply(name, handle)
+        return on_update
+
+    def _apply(self, name: str, handle) -> None:
+        value = handle.value
+        try:
+            self.session.update_params(unflatten({name: value}))
+        except (ParamError, ValueError) as exc:
+            in_force = self._current_flat()[name]
+            self.show_error(f"Not applied: {exc}. Kept {in_force:g}." if isinstance(
+                in_force, float | int) else f"Not applied: {exc}.")
+            handle.value = in_force
+            return
+        self.show_error("")
+
+    def _on_copy_lqr(self, event) -> None:
+        k1, k2, k3 = lqr_design(self.session.params)["gains"]
+        self.session.update_params({"controller": {
+            "kind": "pid_wheel", "kp_nm_rad": round(k1, 3), "kd_nm_s_rad": round(k2, 4),
+            "kw_nm_s_rad": round(k3, 5), "ki_nm_rad_s": 0.0}})
+
+    # ---- following the session --------------------------------------------------------
+    def _current_flat(self) -> dict[str, Any]:
+        return flatten(self.session.params.model_dump())
+
+    def _mgl(self, params: LabParams | None = None) -> float:
+        return (params or self.session.params).derived()["min_kp_nm_rad"]
+
+    def needs_sync(self, version: int) -> bool:
+        return self._dirty or version != self._synced_version
+
+    def sync(self, version: int) -> None:
+        """Controls and readouts follow the parameters in force."""
+        params = self.session.params
+        self._show_lqr(params)
+        flat = flatten(params.model_dump())
+        done = True
+        with self.lock:
+            for name, handle in self.inputs.items():
+                done &= sync_control(handle, flat[name])
+        self._dirty = not done
+        self._synced_version = version
+        mgl = self._mgl(params)
+        kp = params.controller.kp_nm_rad
+        note = f"Kp must exceed **{mgl:.2f} N·m/rad** (m·g·l) before anything can balance."
+        if kp <= mgl:
+            note += f"  \n⚠ **Kp = {kp:.2f} is below m·g·l: this bike cannot balance.**"
+        if self.kp_note is not None:
+            self.kp_note.content = note
+        self.inputs["controller.kp_nm_rad"].hint = (
+            hint_for(self.infos["controller.kp_nm_rad"]) + f" Here m·g·l = {mgl:.2f}.")
+        if self.derived is not None:
+            d = params.derived()
+            self.derived.content = (
+                f"Total {d['total_mass_kg']:.3f} kg, COM at {d['com_height_m'] * 100:.1f} cm; "
+                f"J_p = {d['pivot_inertia_kgm2']:.2e} kg·m², m·g·l = {mgl:.3f} N·m; "
+                f"falls with λ = {d['unstable_pole_rad_s']:.2f} rad/s "
+                f"({d['fall_time_constant_s'] * 1000:.0f} ms); "
+                f"I_w = {d['wheel_spin_inertia_kgm2']:.2e} kg·m²; "
+                f"motor holds at most {d['static_max_lean_deg']:.1f}° of lean.")
+
+    def _show_lqr(self, params: LabParams) -> None:
+        if self.lqr_text is None:
+            return
+        try:
+            design = lqr_design(params)
+        except Exception as exc:  # scipy could not solve: say so rather than go quiet
+            set_text(self.lqr_text, f"No LQR solution for these weights: {exc}")
+            return
+        k1, k2, k3 = design["gains"]
+        poles = ", ".join(f"{z.real:.1f}" + (f"{z.imag:+.1f}j" if abs(z.imag) > 1e-6 else "")
+                          for z in design["poles"])
+        set_text(self.lqr_text,
+                 f"τ = **{k1:.3f}**·θ + **{k2:.4f}**·θ̇ + **{k3:.5f}**·φ̇  \n"
+                 f"closed-loop poles: {poles} rad/s (open loop: ±"
+                 f"{params.derived()['unstable_pole_rad_s']:.1f})")
