@@ -4,6 +4,7 @@
     bikelab simulate   a headless run, as fast as it goes, with a JSON summary
     bikelab params     the whole parameter set and the derived quantities, as JSON
     bikelab fakebot    the simulated robot behind the serial protocol
+    bikelab sweep      a map of a metric over one or two parameters (batch simulator)
 
 A bad flag or value gets a one-line message on stderr and exit status 2.
 """
@@ -110,6 +111,9 @@ def build_parser() -> argparse.ArgumentParser:
         pass
     else:
         add_fakebot_parser(sub)
+    from app.cli_sweep import add_sweep_parser
+
+    add_sweep_parser(sub)
     return ap
 
 

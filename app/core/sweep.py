@@ -1,0 +1,571 @@
+"""Many bikes at once: batch runs, gain maps, the largest push, poles and root loci.
+
+Wiring only: the body is sim/batch.py, the brain control/batch.py; this module builds
+them from parameter sets (one ``LabParams`` per bike), steps them together as the
+scalar ``run`` does (brain at the control rate, pins held over the physics steps), and
+reduces the runs to metrics.
+
+Metrics (per bike; NaN where undefined)
+    | name                     | meaning                                                  | unit  |
+    |--------------------------|----------------------------------------------------------|-------|
+    | survived                 | 1 if standing at the end, else 0                         |       |
+    | fall_time_s              | end of the control period it was first down in           | s     |
+    | settle_time_s            | last push (or start) to the time it stayed within 1°     | s     |
+    | peak_lean_deg            | largest |lean| at the control periods                     | deg   |
+    | peak_wheel_speed_rad_s   | largest |wheel speed relative to the frame|               | rad/s |
+    | peak_wheel_fraction      | that over the motor's no-load speed                      |       |
+    | final_lean_deg           | lean at the end                                          | deg   |
+    | rms_lean_deg             | RMS lean over the run                                    | deg   |
+    | max_push_ns              | largest push at the push time it survives (bisection)    | N·s   |
+
+The sensors the brain reads
+    ``sensors="ideal"``: the accelerometer and gyro read the true motion (with the IMU's
+    mounting offset), no noise; ``"noisy"``: plus the schema's white noise, seeded, the
+    accelerometer quantised to counts and, with nominal accelerometer calibration, its
+    bias; ``"true"``: no estimator at all, the brain gets the true lean.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from app.core.params import LabParams, ParamError, apply_patch, fields, unflatten
+from app.core.simbike import SETTLE_BAND_DEG, lqr_gains
+from control.batch import ESTIMATORS, BatchBrain, BatchBrainConfig, linear_law
+from sim.batch import BatchBody, BatchWorld, SensorNoise, discrete_linear_model
+
+METRICS = {
+    "survived": "",
+    "fall_time_s": "s",
+    "settle_time_s": "s",
+    "peak_lean_deg": "deg",
+    "peak_wheel_speed_rad_s": "rad/s",
+    "peak_wheel_fraction": "",
+    "final_lean_deg": "deg",
+    "rms_lean_deg": "deg",
+    "max_push_ns": "N·s",
+}
+SENSORS = ("ideal", "noisy", "true")
+MAX_CELLS = 10_000
+PUSH_CEILING_NS = 0.5  # bisection's upper bound; a bike that takes it reports it
+
+
+class SweepError(ValueError):
+    """A sweep that cannot run (bad axis, metric or setting): one line, nothing ran."""
+
+
+# -- one batch of bikes ---------------------------------------------------------------------
+
+
+@dataclass
+class BatchMetrics:
+    """Per-bike results of one batch run (arrays of shape (N,))."""
+
+    values: dict[str, np.ndarray] = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.values[name]
+
+
+def _group_key(p: LabParams) -> tuple:
+    # Bikes that must step in the same loop: same rates, kind and estimator.
+    return (p.physics.rate_hz, p.physics.push_spread_steps, p.controller.rate_hz,
+            p.controller.kind, p.estimator.kind)
+
+
+def _brain_config(ps: Sequence[LabParams], estimator: str) -> BatchBrainConfig:
+    def col(get: Callable[[LabParams], float]) -> np.ndarray:
+        return np.array([get(p) for p in ps], dtype=float)
+
+    kind = ps[0].controller.kind
+    gains = np.array([lqr_gains(p) if kind == "lqr" else (0.0, 0.0, 0.0) for p in ps])
+    return BatchBrainConfig(
+        kind=kind, estimator=estimator,
+        kp_nm_rad=col(lambda p: p.controller.kp_nm_rad),
+        ki_nm_rad_s=col(lambda p: p.controller.ki_nm_rad_s),
+        kd_nm_s_rad=col(lambda p: p.controller.kd_nm_s_rad),
+        kw_nm_s_rad=col(lambda p: p.controller.kw_nm_s_rad),
+        d_filter_hz=col(lambda p: p.controller.d_filter_hz),
+        integral_limit_nm=col(lambda p: p.controller.integral_limit_nm),
+        output_limit_pct=col(lambda p: p.controller.output_limit_pct),
+        seed_gain_pwm_deg2=col(lambda p: p.controller.seed_gain_pwm_deg2),
+        lqr_gains=gains,
+        complementary_alpha=col(lambda p: p.estimator.complementary_alpha),
+        accel_lowpass_alpha=col(lambda p: p.estimator.accel_lowpass_alpha),
+        accel_trust_window_g=col(lambda p: p.estimator.accel_trust_window_g),
+        wheel_speed_alpha=col(lambda p: p.estimator.wheel_speed_alpha),
+        tilt_cutoff_deg=col(lambda p: p.safety.tilt_cutoff_deg),
+        rearm_deg=col(lambda p: p.safety.rearm_deg),
+        rearm_hold_s=col(lambda p: p.safety.rearm_hold_s),
+        brake_on_stop=np.array([p.firmware.stop_mode == "brake" for p in ps]),
+        counts_per_rev=col(lambda p: p.sensors.encoder.counts_per_rev),
+        k_t_nm_a=col(lambda p: p.motor.k_t_nm_a),
+        k_e_v_s_rad=col(lambda p: p.motor.k_e_v_s_rad),
+        resistance_ohm=col(lambda p: p.motor.resistance_ohm),
+        supply_v=col(lambda p: p.motor.supply_v),
+        current_limit_a=col(lambda p: p.motor.current_limit_a),
+    )
+
+
+def _estimator_for(p: LabParams, sensors: str) -> str:
+    if sensors == "true":
+        return "true"
+    kind = p.estimator.kind
+    if kind not in ESTIMATORS:
+        raise SweepError(f"the batch simulator has no {kind!r} estimator; use "
+                         f"estimator.kind=complementary, gravity or gyro, or sensors=true")
+    return kind
+
+
+def run_batch(
+    params: Sequence[LabParams],
+    duration_s: float,
+    lean0_deg: float | np.ndarray = 3.0,
+    pushes: Sequence[tuple[float, float | np.ndarray]] = (),
+    sensors: str = "ideal",
+    seed: int = 0,
+    progress: Callable[[float], None] | None = None,
+) -> BatchMetrics:
+    """Run every bike for ``duration_s``; pushes are (time_s, impulse_ns), an impulse
+    may be an array (one per bike). Bikes with different rates or kinds step in groups."""
+    if sensors not in SENSORS:
+        raise SweepError(f"sensors must be one of {', '.join(SENSORS)}, got {sensors!r}")
+    n = len(params)
+    if n == 0:
+        raise SweepError("no bikes to run")
+    lean0 = np.broadcast_to(np.asarray(lean0_deg, dtype=float), (n,))
+    groups: dict[tuple, list[int]] = {}
+    for i, p in enumerate(params):
+        groups.setdefault(_group_key(p), []).append(i)
+    out = {name: np.full(n, np.nan) for name in METRICS if name != "max_push_ns"}
+    done = 0
+    for idx in groups.values():
+        sub = [params[i] for i in idx]
+        sub_pushes = [(t, np.broadcast_to(np.asarray(j, dtype=float), (n,))[idx]) for t, j in pushes]
+
+        res = _run_group(sub, duration_s, lean0[idx], sub_pushes, sensors, seed,
+                         _share(progress, done / n, len(idx) / n))
+        for name, v in res.items():
+            out[name][idx] = v
+        done += len(idx)
+    return BatchMetrics(out)
+
+
+def _share(progress: Callable[[float], None] | None, lo: float, width: float
+           ) -> Callable[[float], None]:
+    """A progress callback for one part of a job: [0, 1] of the part maps to lo..lo+width."""
+    if progress is None:
+        return lambda frac: None
+    return lambda frac: progress(lo + width * frac)
+
+
+def _run_group(ps: Sequence[LabParams], duration_s: float, lean0: np.ndarray,
+               pushes: Sequence[tuple[float, np.ndarray]], sensors: str, seed: int,
+               progress: Callable[[float], None]) -> dict[str, np.ndarray]:
+    p0 = ps[0]
+    n = len(ps)
+    body = BatchBody.from_sections([p.bike for p in ps], [p.motor for p in ps])
+    world = BatchWorld(body, p0.physics, lean0)
+    brain = BatchBrain(_brain_config(ps, _estimator_for(p0, sensors)), n)
+    noisy = sensors == "noisy"
+    noise = [SensorNoise.from_schema(p.sensors, p.estimator.accel_calibration == "nominal")
+             for p in ps] if noisy else []
+    rng = np.random.default_rng(seed)
+    if noisy:
+        sig_a = np.array([z.accel_sigma_g for z in noise])
+        sig_g = np.array([z.gyro_sigma_rad_s for z in noise])
+        bias = np.array([z.accel_bias_g for z in noise])
+        lsb = np.array([z.accel_lsb_per_g for z in noise])
+        g_scale = np.array([z.gyro_scale for z in noise])
+    cpr = np.array([p.sensors.encoder.counts_per_rev for p in ps], dtype=float)
+    dt = 1.0 / p0.controller.rate_hz
+    steps = p0.steps_per_control
+    periods = round(duration_s / dt)
+    pending = sorted(pushes, key=lambda tj: tj[0])
+
+    peak_lean = np.zeros(n)
+    peak_wheel = np.zeros(n)
+    sum_sq = np.zeros(n)
+    fall_time = np.full(n, np.nan)
+    last_disturbance = 0.0
+    outside_since = np.zeros(n)  # last period end outside the band (or a push time)
+    settled = np.zeros(n, dtype=bool)
+    t = 0.0
+    every = max(periods // 50, 1)
+    for k in range(periods):
+        while pending and pending[0][0] <= t + 1e-9:
+            t_push, impulse = pending.pop(0)
+            world.push(impulse)
+            last_disturbance = t_push
+            outside_since[:] = t_push
+            settled[:] = False
+        _, fy, fz = world.specific_force_g()
+        gyro = world.lean_rate_rad_s
+        if noisy:
+            z = rng.standard_normal((3, n))
+            fy = np.round((fy + bias[:, 1] + sig_a * z[0]) * lsb) / lsb
+            fz = np.round((fz + bias[:, 2] + sig_a * z[1]) * lsb) / lsb
+            gyro = gyro * g_scale + sig_g * z[2]
+        count = np.floor(world.wheel_angle_rad / (2.0 * math.pi) * cpr)
+        in1, in2, pwm = brain.update(world.lean_rad, fy, fz, gyro, count, dt)
+        world.advance(steps, in1, in2, pwm)
+        t = (k + 1) * dt
+        lean_deg = np.degrees(world.lean_rad)
+        a = np.abs(lean_deg)
+        np.maximum(peak_lean, a, out=peak_lean)
+        np.maximum(peak_wheel, np.abs(world.wheel_speed_rad_s), out=peak_wheel)
+        sum_sq += lean_deg * lean_deg
+        newly = world.fallen & np.isnan(fall_time)
+        if newly.any():
+            fall_time[newly] = t
+        outside = (a > SETTLE_BAND_DEG) | world.pushing
+        outside_since[outside] = t
+        settled = ~outside
+        if k % every == 0:
+            progress(k / periods)
+    progress(1.0)
+    fell = world.fallen
+    no_load = body.no_load_speed_rad_s
+    settle = np.where(fell | ~settled, np.nan, np.maximum(outside_since - last_disturbance, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        frac = np.where(no_load > 0, peak_wheel / no_load, np.nan)
+    return {
+        "survived": np.where(fell, 0.0, 1.0),
+        "fall_time_s": fall_time,
+        "settle_time_s": settle,
+        "peak_lean_deg": peak_lean,
+        "peak_wheel_speed_rad_s": peak_wheel,
+        "peak_wheel_fraction": frac,
+        "final_lean_deg": np.degrees(world.lean_rad),
+        "rms_lean_deg": np.sqrt(sum_sq / max(periods, 1)),
+    }
+
+
+def max_push(params: Sequence[LabParams], push_time_s: float, duration_s: float,
+             lean0_deg: float | np.ndarray = 0.0, sensors: str = "ideal", seed: int = 0,
+             iterations: int = 10, ceiling_ns: float = PUSH_CEILING_NS,
+             progress: Callable[[float], None] | None = None) -> np.ndarray:
+    """Largest push (N·s, to the left, at the axle) each bike survives, by bisection run
+    for all bikes at once: ``iterations`` batch runs narrow [0, ceiling] to ceiling/2^k.
+    NaN for a bike that falls with no push; the ceiling for one that takes it."""
+    n = len(params)
+    steps = iterations + 2
+
+    def stage(i: int) -> Callable[[float], None] | None:
+        return (lambda f: progress((i + f) / steps)) if progress else None
+
+    base = run_batch(params, duration_s, lean0_deg, [], sensors, seed, stage(0))["survived"] > 0
+    top = run_batch(params, duration_s, lean0_deg, [(push_time_s, ceiling_ns)], sensors, seed,
+                    stage(1))["survived"] > 0
+    lo = np.zeros(n)
+    hi = np.full(n, ceiling_ns)
+    for i in range(iterations):
+        mid = 0.5 * (lo + hi)
+        ok = run_batch(params, duration_s, lean0_deg, [(push_time_s, mid)], sensors, seed,
+                       stage(i + 2))["survived"] > 0
+        lo = np.where(ok, mid, lo)
+        hi = np.where(ok, hi, mid)
+    return np.where(~base, np.nan, np.where(top, ceiling_ns, lo))
+
+
+# -- gain maps ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One swept field: ``name=lo:hi:n`` (n values from lo to hi, both included)."""
+
+    name: str
+    lo: float
+    hi: float
+    n: int
+    unit: str = ""
+
+    @property
+    def values(self) -> np.ndarray:
+        return np.linspace(self.lo, self.hi, self.n)
+
+    @classmethod
+    def parse(cls, text: str) -> Axis:
+        """'controller.kp_nm_rad=0:6:60' -> Axis, checked against the schema's bounds."""
+        if "=" not in text:
+            raise SweepError(f"{text!r}: expected NAME=LO:HI:N, e.g. controller.kp_nm_rad=0:6:60")
+        name, spec = (s.strip() for s in text.split("=", 1))
+        info = {f.name: f for f in fields()}.get(name)
+        if info is None:
+            raise SweepError(f"unknown parameter {name!r} (see `bikelab params` for the names)")
+        if info.kind not in ("float", "int"):
+            raise SweepError(f"{name} is not a number and cannot be swept")
+        parts = spec.split(":")
+        if len(parts) != 3:
+            raise SweepError(f"{name}: range {spec!r} is not LO:HI:N, e.g. 0:6:60")
+        try:
+            lo, hi = float(parts[0]), float(parts[1])
+            count = int(parts[2])
+        except ValueError:
+            raise SweepError(f"{name}: range {spec!r} is not LO:HI:N with numbers") from None
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            raise SweepError(f"{name}: range bounds must be finite")
+        if count < 2 or count > 1000:
+            raise SweepError(f"{name}: N must be from 2 to 1000, got {count}")
+        if hi <= lo:
+            raise SweepError(f"{name}: HI must be above LO, got {lo:g}:{hi:g}")
+        if (info.lo is not None and lo < info.lo) or (info.hi is not None and hi > info.hi):
+            raise SweepError(f"{name}: range {lo:g}..{hi:g} is outside the allowed "
+                             f"{info.lo:g} to {info.hi:g} {info.unit}".rstrip())
+        return cls(name, lo, hi, count, info.unit)
+
+
+@dataclass
+class SweepResult:
+    """A 1-D or 2-D map of metrics over one or two swept fields."""
+
+    base: LabParams
+    x: Axis
+    y: Axis | None
+    metrics: dict[str, np.ndarray]  # each (ny, nx), or (nx,) for 1-D
+    lean0_deg: float
+    duration_s: float
+    pushes: tuple[tuple[float, float], ...]
+    sensors: str
+
+    def cell_params(self, ix: int, iy: int | None = None) -> LabParams:
+        return cell_params(self.base, self.x, self.y, ix, iy)
+
+
+def cell_params(base: LabParams, x: Axis, y: Axis | None, ix: int, iy: int | None) -> LabParams:
+    """The parameter set of one cell."""
+    flat = {x.name: _typed(x, x.values[ix])}
+    if y is not None and iy is not None:
+        flat[y.name] = _typed(y, y.values[iy])
+    return apply_patch(base, unflatten(flat))
+
+
+def _typed(axis: Axis, v: float) -> float | int:
+    info = {f.name: f for f in fields()}[axis.name]
+    return round(v) if info.kind == "int" else float(v)
+
+
+def grid_params(base: LabParams, x: Axis, y: Axis | None) -> list[LabParams]:
+    """One parameter set per cell, row-major over (y, x)."""
+    if y is not None and y.name == x.name:
+        raise SweepError(f"--x and --y both sweep {x.name}")
+    cells = x.n * (y.n if y else 1)
+    if cells > MAX_CELLS:
+        raise SweepError(f"{cells} cells is more than the {MAX_CELLS} a sweep may run")
+    out = []
+    try:
+        for iy in range(y.n if y else 1):
+            for ix in range(x.n):
+                out.append(cell_params(base, x, y, ix, iy if y else None))
+    except ParamError as exc:
+        raise SweepError(f"a cell's parameters were refused: {exc}") from None
+    return out
+
+
+def sweep(base: LabParams, x: Axis, y: Axis | None = None, *, duration_s: float = 5.0,
+          lean0_deg: float = 3.0, pushes: Sequence[tuple[float, float]] = (),
+          metrics: Sequence[str] = ("survived",), sensors: str = "ideal", seed: int = 0,
+          push_time_s: float = 1.0,
+          progress: Callable[[float], None] | None = None) -> SweepResult:
+    """Every metric over the grid; ``max_push_ns`` runs the bisection (at ``push_time_s``,
+    or the first push's time) on top of the plain run."""
+    for m in metrics:
+        if m not in METRICS:
+            raise SweepError(f"unknown metric {m!r} (one of {', '.join(METRICS)})")
+    ps = grid_params(base, x, y)
+    want_push = "max_push_ns" in metrics
+    share = 0.15 if want_push else 1.0
+
+    def part(lo: float, width: float) -> Callable[[float], None] | None:
+        return (lambda f: progress(lo + width * f)) if progress else None
+
+    res = run_batch(ps, duration_s, lean0_deg, pushes, sensors, seed, part(0.0, share))
+    values = dict(res.values)
+    if want_push:
+        t_push = pushes[0][0] if pushes else push_time_s
+        values["max_push_ns"] = max_push(ps, t_push, duration_s, lean0_deg, sensors, seed,
+                                         progress=part(share, 1.0 - share))
+    shape = (y.n, x.n) if y else (x.n,)
+    return SweepResult(base, x, y, {k: v.reshape(shape) for k, v in values.items()},
+                       lean0_deg, duration_s, tuple(pushes), sensors)
+
+
+def write_csv(result: SweepResult, path: str) -> None:
+    """One row per cell: the swept values, then every metric (empty where NaN)."""
+    import csv
+
+    names = list(result.metrics)
+    with open(path, "w", newline="") as handle:
+        w = csv.writer(handle)
+        w.writerow([result.x.name] + ([result.y.name] if result.y else []) + names)
+        xs = result.x.values
+        for iy in range(result.y.n if result.y else 1):
+            for ix in range(result.x.n):
+                key = (iy, ix) if result.y else (ix,)
+                row: list = [f"{xs[ix]:.6g}"]
+                if result.y:
+                    row.append(f"{result.y.values[iy]:.6g}")
+                for m in names:
+                    v = float(result.metrics[m][key])
+                    row.append("" if math.isnan(v) else f"{v:.6g}")
+                w.writerow(row)
+
+
+# -- poles and the minimum gain -------------------------------------------------------------
+
+
+def closed_loop_matrix(p: LabParams, kp: float | None = None) -> np.ndarray:
+    """The discrete closed loop about upright at the control rate, unsaturated.
+
+    State [θ, θ̇, φ̇, s, ξ₁, ξ₂, ξ₃]: the body (sim/batch.py's ZOH model), the encoder's
+    last wheel speed s, and the controller's states (control/batch.py's ``linear_law``).
+    ``kp`` replaces the lean gain (the LQR's k_lean for ``lqr``).
+    """
+    c = p.controller
+    dt = 1.0 / c.rate_hz
+    phi, gam, e, f = discrete_linear_model(p.bike, p.motor, dt)
+    gains = lqr_gains(p) if c.kind == "lqr" else (0.0, 0.0, 0.0)
+    k_p = c.kp_nm_rad if kp is None else kp
+    if c.kind == "lqr" and kp is not None:
+        gains = (kp, gains[1], gains[2])
+    ac, bc, cc, dc = linear_law(c.kind, k_p, c.ki_nm_rad_s, c.kd_nm_s_rad, c.kw_nm_s_rad,
+                                c.d_filter_hz, p.estimator.wheel_speed_alpha, gains, dt)
+    # Measurement y_k = M·z_k with z = [x(3), s, ξ(3)]; the IMU offset is a constant and
+    # drops out of the linearisation.
+    m = np.zeros((3, 7))
+    m[0, 0] = 1.0
+    m[1, 1] = 1.0
+    m[2, 3] = 1.0
+    # Controller update and torque as functions of z_k (ξ_k uses y_k):
+    xi_of_z = bc @ m + np.hstack([np.zeros((3, 4)), ac])  # ξ_k = Bc·y_k + Ac·ξ_(k−1)
+    tau_of_z = cc @ xi_of_z + dc @ m  # (1, 7)
+    big = np.zeros((7, 7))
+    x_of_z = np.hstack([np.eye(3), np.zeros((3, 4))])
+    big[:3] = phi @ x_of_z + gam @ tau_of_z
+    big[3:4] = (e @ x_of_z + f @ tau_of_z) / dt
+    big[4:] = xi_of_z
+    return big
+
+
+def closed_loop_poles(p: LabParams, kp: float | None = None) -> np.ndarray:
+    """Eigenvalues z of ``closed_loop_matrix``; stable when every |z| < 1."""
+    return np.linalg.eigvals(closed_loop_matrix(p, kp))
+
+
+def stable(p: LabParams, kp: float | None = None) -> bool:
+    """All closed-loop poles inside the unit circle (a wheel left free counts: |z| ≤ 1)."""
+    return bool(np.max(np.abs(closed_loop_poles(p, kp))) < 1.0 + 1e-9)
+
+
+def root_locus(p: LabParams, kp_max: float | None = None, count: int = 200
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """(kp values, poles (count, 7)) as the lean gain goes from 0 to ``kp_max``."""
+    hi = kp_max if kp_max is not None else _kp_info().hi or 10.0
+    kps = np.linspace(0.0, hi, count)
+    return kps, np.array([closed_loop_poles(p, k) for k in kps])
+
+
+def min_kp(p: LabParams, kp_max: float | None = None) -> float:
+    """The smallest lean gain that makes the linearised loop stable with the other gains
+    as they are (NaN if none up to ``kp_max`` does, or the law has no lean gain)."""
+    if p.controller.kind in ("off", "seed"):
+        return math.nan
+    if p.controller.kind == "pid":
+        # Nothing holds the wheel: its speed is a free mode at z ≈ 1 (it runs away, slowly
+        # unstable through the bearing drag). The bound is the lean loop's, drag aside.
+        p = apply_patch(p, {"motor": {"viscous_friction_nm_s_rad": 0.0}})
+    kps, poles = root_locus(p, kp_max, 101)
+    ok = np.max(np.abs(poles), axis=1) < 1.0 + 1e-9
+    if not ok.any():
+        return math.nan
+    i = int(np.argmax(ok))
+    if i == 0:
+        return 0.0
+    lo, hi = kps[i - 1], kps[i]
+    for _ in range(30):
+        mid = 0.5 * (lo + hi)
+        if stable(p, mid):
+            hi = mid
+        else:
+            lo = mid
+    return float(hi)
+
+
+def _kp_info():
+    return {f.name: f for f in fields()}["controller.kp_nm_rad"]
+
+
+# -- pictures -------------------------------------------------------------------------------
+
+
+def metric_label(name: str) -> str:
+    unit = METRICS.get(name, "")
+    return f"{name} ({unit})" if unit else name
+
+
+def axis_label(axis: Axis) -> str:
+    return f"{axis.name} ({axis.unit})" if axis.unit else axis.name
+
+
+def render_png(result: SweepResult, metric: str, path_or_file, marker: tuple[float, float] | None = None,
+               size_in: tuple[float, float] = (7.0, 5.2), dpi: int = 100) -> None:
+    """A labelled heat map of ``metric`` (or a curve for a 1-D sweep): axes with units, a
+    colour bar, the parameter set's own values marked (or ``marker``), and the m·g·l line
+    where an axis is the lean gain."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    if metric not in result.metrics:
+        raise SweepError(f"metric {metric!r} was not computed")
+    z = result.metrics[metric]
+    fig = Figure(figsize=size_in, dpi=dpi, layout="constrained")
+    ax = fig.add_subplot()
+    x, y = result.x, result.y
+    base = flat_value(result.base, x.name), (flat_value(result.base, y.name) if y else None)
+    if marker is not None:
+        base = marker
+    mgl = result.base.bike.gravity_moment_nm
+    if y is None:
+        ax.plot(x.values, z, "-o", ms=3)
+        ax.set_xlabel(axis_label(x))
+        ax.set_ylabel(metric_label(metric))
+        ax.axvline(base[0], color="k", ls=":", label=f"current {base[0]:g}")
+    else:
+        dx = (x.hi - x.lo) / (x.n - 1)
+        dy = (y.hi - y.lo) / (y.n - 1)
+        extent = (x.lo - dx / 2, x.hi + dx / 2, y.lo - dy / 2, y.hi + dy / 2)
+        cmap = "RdYlGn" if metric == "survived" else "viridis"
+        im = ax.imshow(np.ma.masked_invalid(z), origin="lower", aspect="auto", extent=extent,
+                       cmap=cmap, interpolation="nearest")
+        bar = fig.colorbar(im, ax=ax)
+        bar.set_label(metric_label(metric))
+        if metric == "survived":
+            bar.set_ticks([0, 1])
+            bar.set_ticklabels(["falls", "stands"])
+        ax.set_xlabel(axis_label(x))
+        ax.set_ylabel(axis_label(y))
+        ax.plot([base[0]], [base[1]], marker="+", color="k", ms=14, mew=2, ls="",
+                label=f"current ({base[0]:g}, {base[1]:g})")
+    for axis, draw in ((x, ax.axvline), (y, ax.axhline)):
+        if axis is not None and axis.name == "controller.kp_nm_rad" and axis.lo <= mgl <= axis.hi:
+            draw(mgl, color="w" if y is not None else "r", ls="--", lw=1.5,
+                 label=f"m·g·l = {mgl:.3f} N·m/rad")
+    push = ", ".join(f"{j:g} N·s at {t:g} s" for t, j in result.pushes) or "no push"
+    ax.set_title(f"{result.base.controller.kind}: {metric} over {result.duration_s:g} s, "
+                 f"start {result.lean0_deg:g}°, {push}", fontsize=9)
+    ax.legend(loc="upper right", fontsize=8, framealpha=0.8)
+    fig.savefig(path_or_file, format="png")
+
+
+def flat_value(p: LabParams, name: str) -> float:
+    node = p
+    for part in name.split("."):
+        node = getattr(node, part)
+    return float(node)

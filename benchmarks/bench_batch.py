@@ -1,0 +1,69 @@
+"""Batch simulator speed: a 40 × 40 (Kp, Kd) map of 5 s runs beside the scalar simulate.
+
+    .venv/bin/python benchmarks/bench_batch.py [--grid 40] [--duration 5] [--repeat 3]
+
+Target: the 40 × 40 map (8,000 simulated bike-seconds at 1 kHz physics and 200 Hz
+control) in at most 5 s on one core, i.e. at least 1,600 bike-seconds per wall second.
+The scalar path (``SimBike`` + ``run``, what ``bikelab simulate`` does) is timed in the
+same process on a few cells of the same map, and the ratio printed. Medians of
+``--repeat`` runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+
+from app.core.params import LabParams
+from app.core.simbike import SimBike, run
+from app.core.sweep import Axis, grid_params, run_batch
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--grid", type=int, default=40)
+    ap.add_argument("--duration", type=float, default=5.0)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--scalar-cells", type=int, default=8)
+    args = ap.parse_args()
+    try:
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})  # one core
+    except (AttributeError, OSError):
+        pass
+    base = LabParams()
+    n = args.grid
+    x = Axis.parse(f"controller.kp_nm_rad=0:6:{n}")
+    y = Axis.parse(f"controller.kd_nm_s_rad=0:0.6:{n}")
+    ps = grid_params(base, x, y)
+    push = [(1.0, 0.03)]
+    bike_s = len(ps) * args.duration
+
+    batch_times = []
+    for _ in range(args.repeat):
+        t0 = time.perf_counter()
+        run_batch(ps, args.duration, 3.0, push)
+        batch_times.append(time.perf_counter() - t0)
+    tb = statistics.median(batch_times)
+
+    step = max(len(ps) // args.scalar_cells, 1)
+    cells = ps[::step][: args.scalar_cells]
+    scalar_rates = []
+    for _ in range(args.repeat):
+        t0 = time.perf_counter()
+        for p in cells:
+            run(SimBike(p, 0, 3.0), args.duration, push)
+        scalar_rates.append(len(cells) * args.duration / (time.perf_counter() - t0))
+    rs = statistics.median(scalar_rates)
+    rb = bike_s / tb
+    print(f"batch: {n}×{n} map of {args.duration:g} s runs = {bike_s:.0f} bike-seconds "
+          f"in {tb:.2f} s (median of {args.repeat}; runs {', '.join(f'{t:.2f}' for t in batch_times)})")
+    print(f"batch: {rb:.0f} bike-s per wall s (target >= 1600, map <= 5 s: "
+          f"{'met' if tb <= 5.0 else 'NOT met'})")
+    print(f"scalar simulate: {rs:.0f} bike-s per wall s ({len(cells)} cells of the same map)")
+    print(f"ratio batch/scalar: {rb / rs:.1f}×")
+
+
+if __name__ == "__main__":
+    main()

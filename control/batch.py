@@ -1,0 +1,285 @@
+"""The brain for N bikes at once: the same laws as control/brain.py, as numpy arrays.
+
+One ``BatchBrain.update`` is one pass of the loop for every bike: calibrated readings in
+(accelerometer y, z in g, gyro x in rad/s, encoder counts), the L298's pins out, as
+arrays of shape (N,). Each bike may have its own gains and limits; every bike of one
+brain runs the same controller kind and estimator kind.
+
+| piece            | as in                         | here                                         |
+|------------------|-------------------------------|----------------------------------------------|
+| estimator        | control/filters.py            | complementary, gravity, gyro, or ``true``    |
+| wheel speed      | Brain.update                  | encoder difference, low-passed               |
+| tilt cutoff      | control/safety.py             | the same hysteresis, per bike                |
+| off, seed        | control/controllers.py        | coast; PWM = c·θ² (θ in degrees)             |
+| pid, pid_wheel   | control/pid.py, controllers   | D on the gyro rate through the low-pass,     |
+|                  |                               | clamped integral, wheel term before the clamp |
+| lqr              | StateFeedback                 | τ = k·[θ, θ̇, φ̇]                               |
+| torque to pins   | control/driver.py             | back-EMF compensation, duty limit, rounding  |
+
+``true`` is no estimator: the lean handed in is used as it is (the zero-order hold of
+the true state that a batch study of gains wants).
+
+``linear_law`` gives the same PID (with its filters) as a discrete linear system, for the
+closed-loop poles.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+PWM_MAX = 255
+KINDS = ("off", "seed", "pid", "pid_wheel", "lqr")
+ESTIMATORS = ("true", "complementary", "gravity", "gyro")
+
+
+@dataclass(frozen=True)
+class BatchBrainConfig:
+    """Per-bike settings, each an array of shape (N,) (or a scalar for all)."""
+
+    kind: str
+    estimator: str
+    kp_nm_rad: np.ndarray
+    ki_nm_rad_s: np.ndarray
+    kd_nm_s_rad: np.ndarray
+    kw_nm_s_rad: np.ndarray
+    d_filter_hz: np.ndarray
+    integral_limit_nm: np.ndarray
+    output_limit_pct: np.ndarray
+    seed_gain_pwm_deg2: np.ndarray
+    lqr_gains: np.ndarray  # (N, 3): τ = k·[θ, θ̇, φ̇]
+    complementary_alpha: np.ndarray
+    accel_lowpass_alpha: np.ndarray
+    accel_trust_window_g: np.ndarray
+    wheel_speed_alpha: np.ndarray
+    tilt_cutoff_deg: np.ndarray
+    rearm_deg: np.ndarray
+    rearm_hold_s: np.ndarray
+    brake_on_stop: np.ndarray  # bool: the cutoff brakes (else coasts)
+    counts_per_rev: np.ndarray
+    # The motor as the firmware is told it.
+    k_t_nm_a: np.ndarray
+    k_e_v_s_rad: np.ndarray
+    resistance_ohm: np.ndarray
+    supply_v: np.ndarray
+    current_limit_a: np.ndarray
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"controller kind {self.kind!r} is not one of {', '.join(KINDS)}")
+        if self.estimator not in ESTIMATORS:
+            raise ValueError(f"estimator {self.estimator!r} has no batch form "
+                             f"(one of {', '.join(ESTIMATORS)})")
+
+
+class BatchBrain:
+    """``update(lean_true, accel_y_g, accel_z_g, gyro_rad_s, encoder_count, dt) -> pins``.
+
+    All state is in plain arrays: the lean estimate, the accelerometer's low-pass, the
+    D term's filter, the integral, the wheel speed filter, the tilt cutoff.
+    """
+
+    def __init__(self, config: BatchBrainConfig, n: int) -> None:
+        self.config = config
+        self.n = n
+        c = config
+
+        def arr(v) -> np.ndarray:
+            return np.broadcast_to(np.asarray(v, dtype=float), (n,)).copy()
+
+        self.kp, self.ki, self.kd = arr(c.kp_nm_rad), arr(c.ki_nm_rad_s), arr(c.kd_nm_s_rad)
+        self.kw = arr(c.kw_nm_s_rad) if c.kind == "pid_wheel" else np.zeros(n)
+        self.torque_limit_nm = arr(c.k_t_nm_a) * arr(c.current_limit_a)
+        self.max_duty = arr(c.output_limit_pct) / 100.0
+        self.seed_max_pwm = np.round(PWM_MAX * arr(c.output_limit_pct) / 100.0)
+        self.lqr = np.broadcast_to(np.asarray(c.lqr_gains, dtype=float), (n, 3)).copy()
+        self.k_t, self.k_e, self.r = arr(c.k_t_nm_a), arr(c.k_e_v_s_rad), arr(c.resistance_ohm)
+        self.supply = arr(c.supply_v)
+        self.d_tau_s = 1.0 / (2.0 * math.pi * arr(c.d_filter_hz))
+        self.i_limit = arr(c.integral_limit_nm)
+        self.cpr = arr(c.counts_per_rev)
+        self.cutoff = np.radians(arr(c.tilt_cutoff_deg))
+        self.rearm = np.radians(arr(c.rearm_deg))
+        self.hold = arr(c.rearm_hold_s)
+        self.brake = np.broadcast_to(np.asarray(c.brake_on_stop, dtype=bool), (n,)).copy()
+        self.alpha = arr(c.complementary_alpha)
+        self.acc_alpha = arr(c.accel_lowpass_alpha)
+        self.window = arr(c.accel_trust_window_g)
+        self.wheel_alpha = arr(c.wheel_speed_alpha)
+        self.reset()
+
+    def reset(self) -> None:
+        n = self.n
+        self.started = False
+        self.lean_rad = np.zeros(n)
+        self.acc_y = np.zeros(n)
+        self.acc_z = np.zeros(n)
+        self.derivative = np.zeros(n)
+        self.integral = np.zeros(n)
+        self.saturated = np.zeros(n, dtype=bool)
+        self.last_out = np.zeros(n)
+        self.prev_count = np.zeros(n)
+        self.wheel_speed_rad_s = np.zeros(n)
+        self.armed = np.ones(n, dtype=bool)
+        self.held_s = np.zeros(n)
+        self.torque_nm = np.zeros(n)
+
+    # -- pieces of the loop -------------------------------------------------------------
+
+    def _estimate(self, lean_true, acc_y, acc_z, gyro, dt: float) -> np.ndarray:
+        kind = self.config.estimator
+        if kind == "true":
+            return np.asarray(lean_true, dtype=float)
+        if not self.started:
+            self.acc_y, self.acc_z = np.array(acc_y, dtype=float), np.array(acc_z, dtype=float)
+        else:
+            a = self.acc_alpha
+            self.acc_y = a * acc_y + (1.0 - a) * self.acc_y
+            self.acc_z = a * acc_z + (1.0 - a) * self.acc_z
+        acc_angle = np.arctan2(self.acc_y, self.acc_z)
+        if kind == "gravity":
+            return acc_angle
+        if not self.started:
+            return acc_angle
+        predicted = self.lean_rad + gyro * dt
+        if kind == "gyro":
+            return predicted
+        norm = np.sqrt(self.acc_y**2 + self.acc_z**2)
+        trusted = np.abs(norm - 1.0) <= self.window
+        a = self.alpha
+        return np.where(trusted, a * predicted + (1.0 - a) * acc_angle, predicted)
+
+    def _safety(self, dt: float) -> np.ndarray:
+        lean = np.abs(self.lean_rad)
+        armed = self.armed
+        trip = armed & (lean > self.cutoff)
+        inside = ~armed & (lean < self.rearm)
+        self.held_s = np.where(armed, np.where(trip, 0.0, self.held_s),
+                               np.where(inside, self.held_s + dt, 0.0))
+        rearm = inside & (self.held_s >= self.hold)
+        return (armed & ~trip) | rearm
+
+    def torque_to_pins(self, torque_nm: np.ndarray, wheel_speed_rad_s: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """control/driver.py's ``TorqueDriver.command`` for every bike."""
+        lim = self.torque_limit_nm
+        torque = np.clip(torque_nm, -lim, lim)
+        saturated = np.abs(torque_nm) >= lim
+        volts = np.where(saturated, np.where(torque_nm > 0, self.supply, -self.supply),
+                         torque * self.r / self.k_t + self.k_e * wheel_speed_rad_s)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            duty = np.where(self.supply > 0, np.minimum(np.abs(volts) / self.supply, self.max_duty), 0.0)
+        pwm = np.round(duty * PWM_MAX)
+        forward = volts > 0
+        on = pwm > 0
+        return (np.where(on & forward, 1, 0), np.where(on & ~forward, 1, 0), pwm)
+
+    def _pid(self, lean, rate, wheel, dt: float) -> np.ndarray:
+        a = dt / (dt + self.d_tau_s)
+        self.derivative = self.derivative + a * (rate - self.derivative)
+        ki = self.ki
+        has_i = ki > 0.0
+        grow = lean * dt
+        pushing_out = self.saturated & ((grow > 0) == (self.last_out > 0))
+        integral = np.where(pushing_out, self.integral, self.integral + grow)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            i_max = np.where(has_i, self.i_limit / np.where(has_i, ki, 1.0), 0.0)
+        self.integral = np.where(has_i, np.clip(integral, -i_max, i_max), 0.0)
+        out = self.kp * lean + ki * self.integral + self.kd * self.derivative + self.kw * wheel
+        lim = self.torque_limit_nm
+        self.saturated = np.abs(out) >= lim
+        out = np.clip(out, -lim, lim)
+        self.last_out = out
+        return out
+
+    def _reset_controller(self, mask: np.ndarray) -> None:
+        if not mask.any():
+            return
+        for name in ("derivative", "integral", "last_out", "torque_nm"):
+            setattr(self, name, np.where(mask, 0.0, getattr(self, name)))
+        self.saturated = self.saturated & ~mask
+
+    # -- one pass -----------------------------------------------------------------------
+
+    def update(self, lean_true, acc_y, acc_z, gyro, encoder_count, dt: float
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Readings in, (in1, in2, pwm) arrays out."""
+        c = self.config
+        self.lean_rad = self._estimate(lean_true, acc_y, acc_z, gyro, dt)
+        count = np.asarray(encoder_count, dtype=float)
+        raw = (count - self.prev_count) * (2.0 * math.pi / self.cpr) / dt if self.started \
+            else np.zeros(self.n)
+        self.prev_count = count
+        if self.started:
+            wa = self.wheel_alpha
+            self.wheel_speed_rad_s = wa * raw + (1.0 - wa) * self.wheel_speed_rad_s
+        else:
+            self.wheel_speed_rad_s = raw
+        self.started = True
+
+        was_armed = self.armed
+        self.armed = self._safety(dt)
+        self._reset_controller(was_armed & ~self.armed)
+
+        lean, wheel = self.lean_rad, self.wheel_speed_rad_s
+        rate = np.asarray(gyro, dtype=float)
+        if c.kind == "off":
+            in1 = in2 = pwm = np.zeros(self.n)
+        elif c.kind == "seed":
+            deg = np.degrees(lean)
+            self.torque_nm = np.asarray(c.seed_gain_pwm_deg2) * np.sin(lean)
+            pwm = np.minimum(np.round(np.asarray(c.seed_gain_pwm_deg2) * deg * deg), self.seed_max_pwm)
+            on = pwm > 0
+            in1, in2 = np.where(on & (deg > 0), 1, 0), np.where(on & ~(deg > 0), 1, 0)
+            pwm = np.where(on, pwm, 0.0)
+        else:
+            if c.kind == "lqr":
+                k = self.lqr
+                tau = k[:, 0] * lean + k[:, 1] * rate + k[:, 2] * wheel
+            else:
+                # Only armed bikes run the PID (a disarmed brain does not call it).
+                keep = [self.derivative, self.integral, self.saturated, self.last_out]
+                tau = self._pid(lean, rate, wheel, dt)
+                off = ~self.armed
+                if off.any():
+                    self.derivative = np.where(off, keep[0], self.derivative)
+                    self.integral = np.where(off, keep[1], self.integral)
+                    self.saturated = np.where(off, keep[2], self.saturated)
+                    self.last_out = np.where(off, keep[3], self.last_out)
+            self.torque_nm = np.where(self.armed, tau, self.torque_nm)
+            in1, in2, pwm = self.torque_to_pins(tau, wheel)
+        stop_pwm = np.where(self.brake, float(PWM_MAX), 0.0)
+        a = self.armed
+        return (np.where(a, in1, 0), np.where(a, in2, 0), np.where(a, pwm, stop_pwm))
+
+
+def linear_law(kind: str, kp: float, ki: float, kd: float, kw: float, d_filter_hz: float,
+               wheel_speed_alpha: float, lqr_gains: tuple[float, float, float], dt: float
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The controller, unsaturated, as a discrete linear system at the control rate.
+
+    Inputs y = [θ, θ̇, s] (lean, gyro rate, the encoder's wheel speed over the last period);
+    controller state ξ = [filtered rate, integral, filtered wheel speed]. Each period the
+    states update first, then the output uses them, as the loop does:
+    ξ_k = Ac·ξ_(k−1) + Bc·y_k and τ_k = Cc·ξ_k + Dc·y_k. ``off`` and ``seed`` have no gain
+    at upright (all zeros).
+    """
+    a_d = dt / (dt + 1.0 / (2.0 * math.pi * d_filter_hz))
+    aw = wheel_speed_alpha
+    ac = np.diag([1.0 - a_d, 1.0 if ki > 0 else 0.0, 1.0 - aw])
+    bc = np.array([[0.0, a_d, 0.0], [dt if ki > 0 else 0.0, 0.0, 0.0], [0.0, 0.0, aw]])
+    if kind in ("pid", "pid_wheel"):
+        w = kw if kind == "pid_wheel" else 0.0
+        # τ = Kp·θ + Ki·i + Kd·d + Kw·w: θ passes straight through.
+        cc = np.array([[kd, ki, w]])
+        direct = np.array([[kp, 0.0, 0.0]])
+    elif kind == "lqr":
+        k1, k2, k3 = lqr_gains
+        cc = np.array([[0.0, 0.0, k3]])
+        direct = np.array([[k1, k2, 0.0]])
+    else:
+        cc = np.zeros((1, 3))
+        direct = np.zeros((1, 3))
+    return ac, bc, cc, direct
