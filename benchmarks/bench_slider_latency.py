@@ -75,7 +75,7 @@ def main() -> int:
 
     def kp_slider(_):
         try:
-            return probe.gui("Kp (N·m/")
+            return probe.gui("Lean gain Kp (N·m/")
         except KeyError:
             return None
 

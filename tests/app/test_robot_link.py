@@ -253,7 +253,7 @@ def test_the_lab_mirrors_the_robot_and_its_panel_writes_through_ack(robot_server
         connect(srv, bot.url)
         probe = Probe(f"ws://127.0.0.1:{srv.port}/lab?session={ROBOT_ID}")
         try:
-            kp = probe.wait_for(lambda _: _try(lambda: probe.gui("Kp")))
+            kp = probe.wait_for(lambda _: _try(lambda: probe.gui("Lean gain Kp")))
             probe.wait_for(lambda _: any("connected (tune)" in c
                                          for c in probe.markdown_contents()), timeout=5)
             probe.set_value(kp["uuid"], 3.3)  # a slider: a SET, applied with its ACK

@@ -27,7 +27,7 @@ CHROMIUM_ARGS = [
     "--no-first-run",
 ]
 LOAD_TIMEOUT_MS = 45_000  # the page takes about 6 s on software WebGL; a busy machine more
-KP_LABEL = "Kp (N·m/"  # the panel's label is "Kp (N·m/rad)", with a <wbr> in the unit
+KP_LABEL = "Lean gain Kp (N·m/"  # the label is "Lean gain Kp (N·m/rad)", a <wbr> in the unit
 
 
 def _wait_until(predicate, timeout_s: float, what: str, interval_s: float = 0.1):
