@@ -1,19 +1,41 @@
-"""Shared fixtures: a real uvicorn + viser server on 127.0.0.1, on free ports."""
+"""Shared test helpers: ``wait_for``, and a real uvicorn + viser server on 127.0.0.1, on
+free ports.
+
+The web layer is imported only when a server is started, so the tests of sim/ and control/
+do not depend on app/ importing cleanly."""
 
 from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
-import httpx
 import pytest
-import uvicorn
 
-from app.core.params import LabParams
-from app.web.main import Lab, create_app, free_port
-from app.web.settings import Settings
+if TYPE_CHECKING:
+    import uvicorn
+
+    from app.core.params import LabParams
+    from app.web.main import Lab
+
+
+def wait_for(cond: Callable[[], Any], timeout_s: float = 5.0, what: str = "the condition",
+             every_s: float = 0.01) -> Any:
+    """Poll ``cond`` every ``every_s`` until it returns something true, and return that.
+
+    On timeout, fail the test with ``what`` in the message (so ``assert wait_for(...)`` and a
+    bare ``wait_for(...)`` both fail there). Import it with ``from conftest import wait_for``.
+    """
+    deadline = time.monotonic() + timeout_s
+    while True:
+        result = cond()
+        if result:
+            return result
+        if time.monotonic() >= deadline:
+            raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
+        time.sleep(every_s)
 
 
 @dataclass
@@ -34,6 +56,12 @@ class LiveServer:
 
 
 def start_live_server(params: LabParams | None = None, **settings) -> LiveServer:
+    import httpx
+    import uvicorn
+
+    from app.web.main import Lab, create_app, free_port
+    from app.web.settings import Settings
+
     lab = Lab(params, settings=Settings(**settings))
     app = create_app(lab)
     port = free_port()
