@@ -4,9 +4,15 @@
 
 namespace bikelab {
 
+// Four bits at a time from a 16-entry table (32 bytes): a third of the bitwise loop's
+// cycles on the AVR, the same CRC.
+static const uint16_t kCrcNibble[16] = {
+    0x0000, 0x1021, 0x2042, 0x3063, 0x4084, 0x50A5, 0x60C6, 0x70E7,
+    0x8108, 0x9129, 0xA14A, 0xB16B, 0xC18C, 0xD1AD, 0xE1CE, 0xF1EF};
+
 uint16_t crc16_update(uint16_t crc, uint8_t byte) {
-  crc ^= (uint16_t)byte << 8;
-  for (uint8_t i = 0; i < 8; ++i) crc = (crc & 0x8000) ? (uint16_t)((crc << 1) ^ 0x1021) : (uint16_t)(crc << 1);
+  crc = (uint16_t)((crc << 4) ^ kCrcNibble[(uint8_t)((crc >> 12) ^ (byte >> 4))]);
+  crc = (uint16_t)((crc << 4) ^ kCrcNibble[(uint8_t)((crc >> 12) ^ (byte & 0x0F))]);
   return crc;
 }
 
@@ -16,13 +22,29 @@ uint16_t crc16(const char* data, size_t n) {
   return crc;
 }
 
+// Decimal digits by subtracting powers of ten: the AVR has no divide instruction, and a
+// 32-bit division in software costs ~600 cycles a digit (the cycle budget, docs/firmware.md).
+static const uint32_t kPow10[10] = {1000000000UL, 100000000UL, 10000000UL, 1000000UL,
+                                    100000UL, 10000UL, 1000UL, 100UL, 10UL, 1UL};
+
+// The `n` lowest decimal digits of u (u < 10^n), most significant first.
+static void digits(char* out, uint32_t u, uint8_t n) {
+  for (uint8_t k = (uint8_t)(10 - n); k < 10; ++k) {
+    uint32_t p = kPow10[k];
+    char d = '0';
+    while (u >= p) { u -= p; ++d; }
+    *out++ = d;
+  }
+}
+
 uint8_t format_int(char* out, int32_t v) {
-  char tmp[12];
-  uint8_t n = 0, len = 0;
+  uint8_t len = 0;
   uint32_t u = v < 0 ? (uint32_t)(-(v + 1)) + 1u : (uint32_t)v;
-  do { tmp[n++] = (char)('0' + u % 10); u /= 10; } while (u);
   if (v < 0) out[len++] = '-';
-  while (n) out[len++] = tmp[--n];
+  uint8_t n = 1;
+  while (n < 10 && u >= kPow10[9 - n]) ++n;
+  digits(out + len, u, n);
+  len = (uint8_t)(len + n);
   out[len] = 0;
   return len;
 }
@@ -40,13 +62,17 @@ uint8_t format_num(char* out, float value) {
   uint8_t len = 0;
   if (v == 0.0 || !(v == v)) { out[0] = '0'; out[1] = 0; return 1; }
   if (v < 0) { out[len++] = '-'; v = -v; }
-  int e = (int)floor(log10(v));
+  // floor(log10(v)) by scaling a copy (log10 costs ~3,000 cycles on the AVR); near a
+  // power of ten it may be one off, which the two corrections below absorb.
+  int e = 0;
+  for (float t = (float)v; t >= 10.0f && e < 40; t *= 0.1f) ++e;
+  for (float t = (float)v; t < 1.0f && e > -46; t *= 10.0f) --e;
   double scaled = v * pow10i(5 - e);
   uint32_t m = (uint32_t)(scaled + 0.5);
   if (m >= 1000000UL) { m = (m + 5) / 10; ++e; }
   if (m < 100000UL) { m = (uint32_t)(v * pow10i(6 - e) + 0.5); --e; }
   char d[6];
-  for (int8_t i = 5; i >= 0; --i) { d[i] = (char)('0' + m % 10); m /= 10; }
+  digits(d, m, 6);
   int8_t last = 5;
   while (last > 0 && d[last] == '0') --last;  // significant digits d[0..last]
   if (e < -4 || e >= 6) {

@@ -115,6 +115,7 @@ def _load(lib: Path) -> ctypes.CDLL:
         "pil_encoder": (ctypes.c_int32, [P]),
         "pil_set_encoder": (None, [P, ctypes.c_int32]),
         "pil_marks": (None, [P, U32, U32, U32, U32]),
+        "pil_profile": (None, [P, I, ctypes.POINTER(U32)]),
         "pil_work": (U32, [P, ctypes.POINTER(U32), ctypes.POINTER(U32), U32]),
     }
     for name, (res, args) in sig.items():
@@ -254,6 +255,13 @@ class Board:
     @property
     def encoder(self) -> int:
         return self._c.pil_encoder(self._p)
+
+    def profile(self, on: bool) -> dict[int, int]:
+        """Start (on) or stop profiling; the cycles counted since the last call, by byte
+        address of the instruction."""
+        buf = (ctypes.c_uint32 * 16384)()
+        self._c.pil_profile(self._p, 1 if on else 0, buf)
+        return {2 * i: v for i, v in enumerate(buf) if v}
 
     def work(self) -> list[tuple[int, int]]:
         """(control, protocol) cycles of each control period finished since the last call."""

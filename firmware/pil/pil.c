@@ -95,6 +95,7 @@ typedef struct pil {
   uint32_t work_cap, work_n;
   uint64_t proto_accum;  // protocol cycles since the last period began
   uint32_t* proto_log;   // protocol cycles folded into each period
+  uint32_t* profile;     // cycles per flash word while profiling (NULL: off)
 } pil_t;
 
 // --- TWI slaves -------------------------------------------------------------------------
@@ -449,6 +450,13 @@ void pil_free(pil_t* p) {
   free(p);
 }
 
+// Cycles spent at each flash word (16,384 of them), counted while on; read and cleared.
+void pil_profile(pil_t* p, int on, uint32_t* out) {
+  if (out && p->profile) memcpy(out, p->profile, 16384 * sizeof(uint32_t));
+  free(p->profile);
+  p->profile = on ? (uint32_t*)calloc(16384, sizeof(uint32_t)) : NULL;
+}
+
 uint64_t pil_cycles(pil_t* p) { return p->avr->cycle; }
 int pil_state(pil_t* p) { return p->avr->state; }
 int32_t pil_encoder(pil_t* p) { return p->enc_count; }
@@ -521,8 +529,12 @@ int pil_step(pil_t* p, uint32_t cycles, int32_t encoder_target) {
       p->rx_tail = (p->rx_tail + 1) % RX_CAP;
       p->rx_next_cycle = avr->cycle + p->rx_gap_cycles;
     }
+    uint32_t pc_before = avr->pc;
+    uint64_t c_before = avr->cycle;
     int state = avr_run(avr);
     if (state == cpu_Done || state == cpu_Crashed) return state;
+    if (p->profile && (p->in_period || p->in_proto))
+      p->profile[(pc_before >> 1) & 0x3FFF] += (uint32_t)(avr->cycle - c_before);
     if (marks) on_pc(p, avr->pc);
   }
   while (n_edges) { encoder_edge(p, dir); --n_edges; }
