@@ -11,6 +11,7 @@ import time
 
 import httpx
 import pytest
+from conftest import wait_for
 
 from app.core.params import ParamError
 from app.robot import protocol as proto
@@ -19,15 +20,6 @@ from app.robot.session import ROBOT_ID, RobotWriteError
 
 KP = "controller.kp_nm_rad"
 TOKEN = "robot-token-0123456789"
-
-
-def wait_for(cond, timeout_s=5.0, every_s=0.05):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(every_s)
-    return False
 
 
 @pytest.fixture

@@ -11,6 +11,7 @@ import time
 import httpx
 import numpy as np
 import pytest
+from conftest import wait_for
 
 from app.core.params import ParamError
 from app.core.row import FIELDS
@@ -23,15 +24,6 @@ def host():
     h.start()
     yield h
     h.stop()
-
-
-def wait_for(cond, timeout=5.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.01)
-    return False
 
 
 def test_state_advances_in_real_time(host):
@@ -57,7 +49,7 @@ def test_update_params_validated_here_and_used_there(host):
     assert s.params.controller.kind == "off" and s.params_version == 1
     assert s.state().params_version == 1
     # The worker's bike really has no controller now: it falls.
-    assert wait_for(lambda: s.state().fallen, timeout=5.0)
+    assert wait_for(lambda: s.state().fallen, timeout_s=5.0)
     assert "motor off" in s.state().status or s.state().fallen
 
 
@@ -152,7 +144,7 @@ def test_worker_exits_when_the_server_is_killed(tmp_path):
         assert _alive(pid)
         os.kill(parent.pid, 9)
         parent.wait(5)
-        assert wait_for(lambda: not _alive(pid), timeout=5.0)
+        assert wait_for(lambda: not _alive(pid), timeout_s=5.0)
     finally:
         parent.kill()
         parent.wait()

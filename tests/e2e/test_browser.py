@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import csv
 import io
-import time
 from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
+from conftest import wait_for
 from PIL import Image
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(120)]
@@ -28,16 +28,6 @@ CHROMIUM_ARGS = [
 ]
 LOAD_TIMEOUT_MS = 45_000  # the page takes about 6 s on software WebGL; a busy machine more
 KP_LABEL = "Lean gain Kp (N·m/"  # the label is "Lean gain Kp (N·m/rad)", a <wbr> in the unit
-
-
-def _wait_until(predicate, timeout_s: float, what: str, interval_s: float = 0.1):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        result = predicate()
-        if result:
-            return result
-        time.sleep(interval_s)
-    raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
 
 
 def _screenshot(page, path: Path | None = None) -> np.ndarray:
@@ -95,9 +85,9 @@ def test_lab_in_chromium_drives_the_session(live_server):
             assert page.evaluate("""() => { const c = document.querySelector('canvas');
                 return !!(c.getContext('webgl2') || c.getContext('webgl')); }""")
             page.get_by_text(KP_LABEL).first.wait_for()
-            _wait_until(lambda: _drawn(_scene_pixels(page, _screenshot(page, ARTIFACTS
-                                                                      / "e2e_lab.png"))),
-                        30, "the 3D scene to be drawn", interval_s=0.5)
+            wait_for(lambda: _drawn(_scene_pixels(page, _screenshot(page, ARTIFACTS
+                                                                   / "e2e_lab.png"))),
+                     30, "the 3D scene to be drawn", every_s=0.5)
 
             # Move the Kp slider: drag its thumb along the track, as a learner would.
             slider_id = page.locator("label", has_text=KP_LABEL).first.get_attribute("for")
@@ -126,13 +116,13 @@ def test_lab_in_chromium_drives_the_session(live_server):
             def server_kp() -> float:
                 return httpx.get(f"{url}/api/params").json()["controller"]["kp_nm_rad"]
 
-            _wait_until(lambda: server_kp() == pytest.approx(shown, abs=1e-9), 10,
-                        f"the server's Kp to become {shown}")
+            wait_for(lambda: server_kp() == pytest.approx(shown, abs=1e-9), 10,
+                     f"the server's Kp to become {shown}", every_s=0.1)
             page.screenshot(path=ARTIFACTS / "e2e_kp.png")
 
             # The bike stands still before the push...
-            _wait_until(lambda: np.abs(_telemetry(url, 1.0)["lean_deg"]).max() < 0.3, 15,
-                        "the bike to stand still before the push")
+            wait_for(lambda: np.abs(_telemetry(url, 1.0)["lean_deg"]).max() < 0.3, 15,
+                     "the bike to stand still before the push", every_s=0.1)
             t_click = httpx.get(f"{url}/api/state").json()["t_s"]
             # ...then "◀ Left" shoves its top to the left: the lean goes positive.
             page.get_by_role("button", name="◀ Left").click()
@@ -143,7 +133,7 @@ def test_lab_in_chromium_drives_the_session(live_server):
                 after = tel["lean_deg"][tel["t_s"] > t_click]
                 return after.max() if after.size and after.max() > 0.3 else None
 
-            peak = _wait_until(leaned_left, 10, "the push to show in the telemetry")
+            peak = wait_for(leaned_left, 10, "the push to show in the telemetry", every_s=0.1)
             tel = _telemetry(url, 3.0)
             after = tel["lean_deg"][tel["t_s"] > t_click]
             assert peak > -after.min(), "a push to the left leans the bike to the left first"
