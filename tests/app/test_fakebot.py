@@ -10,21 +10,13 @@ import time
 
 import pytest
 import serial
+from conftest import wait_for
 
 from app.robot import protocol as proto
 from app.robot.client import RobotClient, RobotTimeout
 from app.robot.fakebot import FakeBot, Faults
 
 KP = "controller.kp_nm_rad"
-
-
-def wait_for(cond, timeout_s=3.0):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if cond():
-            return True
-        time.sleep(0.01)
-    return False
 
 
 @pytest.fixture(params=["pty", "tcp"])
