@@ -26,9 +26,14 @@ closed-loop poles.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from control.brain import BrainConfig
 
 PWM_MAX = 255
 KINDS = ("off", "seed", "pid", "pid_wheel", "lqr")
@@ -65,6 +70,50 @@ class BatchBrainConfig:
     resistance_ohm: np.ndarray
     supply_v: np.ndarray
     current_limit_a: np.ndarray
+
+    @classmethod
+    def from_configs(cls, configs: Sequence[BrainConfig], estimator: str | None = None
+                     ) -> BatchBrainConfig:
+        """One column per setting from each bike's ``BrainConfig`` (all of one kind).
+
+        ``estimator`` overrides the configs' estimator kind (``"true"``: none).
+        """
+        if not configs:
+            raise ValueError("need at least one bike")
+        kind = configs[0].controller.kind
+        if any(c.controller.kind != kind for c in configs):
+            raise ValueError("every bike of a batch brain runs the same controller kind")
+
+        def col(get) -> np.ndarray:
+            return np.array([get(c) for c in configs], dtype=float)
+
+        return cls(
+            kind=kind,
+            estimator=estimator or configs[0].estimator.kind,
+            kp_nm_rad=col(lambda c: c.controller.kp_nm_rad),
+            ki_nm_rad_s=col(lambda c: c.controller.ki_nm_rad_s),
+            kd_nm_s_rad=col(lambda c: c.controller.kd_nm_s_rad),
+            kw_nm_s_rad=col(lambda c: c.controller.kw_nm_s_rad),
+            d_filter_hz=col(lambda c: c.controller.d_filter_hz),
+            integral_limit_nm=col(lambda c: c.controller.integral_limit_nm),
+            output_limit_pct=col(lambda c: c.controller.output_limit_pct),
+            seed_gain_pwm_deg2=col(lambda c: c.controller.seed_gain_pwm_deg2),
+            lqr_gains=np.array([c.lqr_gains or (0.0, 0.0, 0.0) for c in configs], dtype=float),
+            complementary_alpha=col(lambda c: c.estimator.complementary_alpha),
+            accel_lowpass_alpha=col(lambda c: c.estimator.accel_lowpass_alpha),
+            accel_trust_window_g=col(lambda c: c.estimator.accel_trust_window_g),
+            wheel_speed_alpha=col(lambda c: c.estimator.wheel_speed_alpha),
+            tilt_cutoff_deg=col(lambda c: c.safety.tilt_cutoff_deg),
+            rearm_deg=col(lambda c: c.safety.rearm_deg),
+            rearm_hold_s=col(lambda c: c.safety.rearm_hold_s),
+            brake_on_stop=np.array([c.stop_mode == "brake" for c in configs]),
+            counts_per_rev=col(lambda c: c.counts_per_rev),
+            k_t_nm_a=col(lambda c: c.motor.k_t_nm_a),
+            k_e_v_s_rad=col(lambda c: c.motor.k_e_v_s_rad),
+            resistance_ohm=col(lambda c: c.motor.resistance_ohm),
+            supply_v=col(lambda c: c.motor.supply_v),
+            current_limit_a=col(lambda c: c.motor.current_limit_a),
+        )
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:

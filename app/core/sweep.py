@@ -34,8 +34,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from app.core.params import LabParams, ParamError, apply_patch, fields, unflatten
-from app.core.simbike import SETTLE_BAND_DEG, lqr_gains
+from app.core.simbike import SETTLE_BAND_DEG, brain_config, lqr_gains
 from control.batch import ESTIMATORS, BatchBrain, BatchBrainConfig, linear_law
+from control.calibration import Calibration
 from sim.batch import BatchBody, BatchWorld, SensorNoise, discrete_linear_model
 
 METRICS = {
@@ -78,37 +79,9 @@ def _group_key(p: LabParams) -> tuple:
 
 
 def _brain_config(ps: Sequence[LabParams], estimator: str) -> BatchBrainConfig:
-    def col(get: Callable[[LabParams], float]) -> np.ndarray:
-        return np.array([get(p) for p in ps], dtype=float)
-
-    kind = ps[0].controller.kind
-    gains = np.array([lqr_gains(p) if kind == "lqr" else (0.0, 0.0, 0.0) for p in ps])
-    return BatchBrainConfig(
-        kind=kind, estimator=estimator,
-        kp_nm_rad=col(lambda p: p.controller.kp_nm_rad),
-        ki_nm_rad_s=col(lambda p: p.controller.ki_nm_rad_s),
-        kd_nm_s_rad=col(lambda p: p.controller.kd_nm_s_rad),
-        kw_nm_s_rad=col(lambda p: p.controller.kw_nm_s_rad),
-        d_filter_hz=col(lambda p: p.controller.d_filter_hz),
-        integral_limit_nm=col(lambda p: p.controller.integral_limit_nm),
-        output_limit_pct=col(lambda p: p.controller.output_limit_pct),
-        seed_gain_pwm_deg2=col(lambda p: p.controller.seed_gain_pwm_deg2),
-        lqr_gains=gains,
-        complementary_alpha=col(lambda p: p.estimator.complementary_alpha),
-        accel_lowpass_alpha=col(lambda p: p.estimator.accel_lowpass_alpha),
-        accel_trust_window_g=col(lambda p: p.estimator.accel_trust_window_g),
-        wheel_speed_alpha=col(lambda p: p.estimator.wheel_speed_alpha),
-        tilt_cutoff_deg=col(lambda p: p.safety.tilt_cutoff_deg),
-        rearm_deg=col(lambda p: p.safety.rearm_deg),
-        rearm_hold_s=col(lambda p: p.safety.rearm_hold_s),
-        brake_on_stop=np.array([p.firmware.stop_mode == "brake" for p in ps]),
-        counts_per_rev=col(lambda p: p.sensors.encoder.counts_per_rev),
-        k_t_nm_a=col(lambda p: p.motor.k_t_nm_a),
-        k_e_v_s_rad=col(lambda p: p.motor.k_e_v_s_rad),
-        resistance_ohm=col(lambda p: p.motor.resistance_ohm),
-        supply_v=col(lambda p: p.motor.supply_v),
-        current_limit_a=col(lambda p: p.motor.current_limit_a),
-    )
+    # The firmware's settings as simbike builds them, the calibration aside (the batch
+    # brain reads calibrated values).
+    return BatchBrainConfig.from_configs([brain_config(p, Calibration()) for p in ps], estimator)
 
 
 def _estimator_for(p: LabParams, sensors: str) -> str:
