@@ -2,9 +2,15 @@
 
 The brain knows the motor's constants as the firmware is told them. To get torque τ at
 wheel speed φ̇ it needs current τ/k_t, so voltage V = τ·R/k_t + k_e·φ̇ (back-EMF
-compensation). The torque is first clamped to what the current limit allows, and the duty
-d = |V|/V_supply to the output limit. Positive voltage is IN1=1, IN2=0 ("forward").
-A duty that rounds to zero coasts.
+compensation). Positive voltage is IN1=1, IN2=0 ("forward"). A duty that rounds to zero
+coasts.
+
+The current limit is enforced here, because the L298 has none: the torque is clamped to
+±k_t·I_max, so the voltage stays within I_max·R of the back-EMF the measured wheel speed
+gives, |V − k_e·φ̇| ≤ I_max·R, both when it drives the wheel and when it brakes it (a
+voltage against a fast wheel's back-EMF). A saturated demand therefore asks for the most
+current allowed, not for full duty. The duty d = |V|/V_supply is then capped at the
+output limit.
 """
 
 from __future__ import annotations
@@ -42,12 +48,8 @@ class TorqueDriver:
         m = self.motor
         lim = self.torque_limit_nm
         torque = lim if torque_nm > lim else -lim if torque_nm < -lim else torque_nm
-        if torque_nm >= lim or torque_nm <= -lim:
-            # Saturated: full duty in the torque's direction; the drive's current limit
-            # holds the current at its ceiling whatever the wheel's back-EMF is.
-            volts = m.supply_v if torque_nm > 0 else -m.supply_v
-        else:
-            volts = torque * m.resistance_ohm / m.k_t_nm_a + m.k_e_v_s_rad * wheel_speed_rad_s
+        # |V − k_e·φ̇| = |τ|·R/k_t ≤ I_max·R: the current bound, in drive and in brake.
+        volts = torque * m.resistance_ohm / m.k_t_nm_a + m.k_e_v_s_rad * wheel_speed_rad_s
         duty = min(abs(volts) / m.supply_v, self.max_duty) if m.supply_v > 0 else 0.0
         self.duty = duty if volts >= 0 else -duty
         pwm = round(duty * PWM_MAX)

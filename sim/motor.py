@@ -17,8 +17,17 @@ Inputs (the L298's pins, as the Arduino drives them)
     | 0/1 | =in1| 1–255 | S2+S4 or S1+S3: brake (shorted)   | τ = −d·k_t·k_e·ω/R             |
     | any | any | 0     | all open: free-run (coast)        | τ = 0                          |
 
-    d = pwm/255 is the duty cycle: PWM is modelled by its average voltage. The current is
-    clamped to ±current_limit_a (the L298's 2 A rating, enforced by the firmware).
+    d = pwm/255 is the duty cycle: PWM is modelled by its average voltage. Nothing limits
+    the current: an L298 has no current limit of its own (only its SENSE pins, if a circuit
+    watches them), so the current is what the duty, the supply, the drop, the back-EMF and
+    R make it. Keeping it within the chip's rating is the brain's job (control/driver.py
+    bounds the duty from the measured wheel speed so that |d·V − k_e·ω| ≤ I_max·R).
+
+Thermal rating (flagged, never enforced)
+    ``over_rating`` is set while the current exceeds the L298's ratings: 3 A at any
+    instant (its non-repetitive peak), or 2 A continuous, taken as the RMS over a first-order
+    thermal window of THERMAL_TAU_S. ``limited`` is the same flag, under the name the
+    plant's state carries (``current_limited``).
 
 Sign
     Positive torque acts on the wheel counter-clockwise seen from behind (the same sense
@@ -43,6 +52,9 @@ import numpy as np
 from sim.params import MotorParams
 
 PWM_MAX = 255
+L298_PEAK_A = 3.0  # non-repetitive peak per channel
+L298_CONTINUOUS_A = 2.0  # DC per channel
+THERMAL_TAU_S = 1.0  # the RMS window for the continuous rating
 
 
 def bridge_mode(in1: int, in2: int, pwm: int) -> str:
@@ -68,7 +80,7 @@ class MotorOutput:
     friction_nm: float  # drag on the wheel (frame gets the opposite)
     current_a: float
     voltage_v: float  # average voltage across the terminals
-    current_limited: bool
+    current_limited: bool  # over the L298's peak rating (a single evaluation has no history)
 
 
 def motor_torque(
@@ -89,21 +101,32 @@ class MotorModel:
     look-ups on the pydantic model and object creation.
     """
 
-    __slots__ = ("_b", "_duty", "_in1", "_in2", "_ke", "_kt", "_limit", "_r", "_supply",
-                 "current_a", "limited")
+    __slots__ = ("_alpha", "_b", "_duty", "_in1", "_in2", "_ke", "_kt", "_r", "_supply",
+                 "current_a", "limited", "mean_sq_a2", "peak_a")
 
-    def __init__(self, motor: MotorParams) -> None:
+    def __init__(self, motor: MotorParams, dt_s: float = 1e-3) -> None:
         self._kt = motor.k_t_nm_a
         self._ke = motor.k_e_v_s_rad
         self._r = motor.resistance_ohm
         self._b = motor.viscous_friction_nm_s_rad
         self._supply = motor.supply_v
-        self._limit = motor.current_limit_a
+        self._alpha = min(dt_s / THERMAL_TAU_S, 1.0)  # net_torque is called once a step
         self._in1 = 0
         self._in2 = 0
         self._duty = 0.0
         self.current_a = 0.0
+        self.mean_sq_a2 = 0.0  # i² averaged over the thermal window
+        self.peak_a = 0.0  # largest |i| so far
         self.limited = False
+
+    @property
+    def over_rating(self) -> bool:
+        """Over 3 A now, or over 2 A RMS over the thermal window."""
+        return self.limited
+
+    @property
+    def rms_a(self) -> float:
+        return self.mean_sq_a2 ** 0.5
 
     def set_pins(self, in1: int, in2: int, pwm: int) -> None:
         self._in1 = in1
@@ -121,34 +144,27 @@ class MotorModel:
         """Motor torque plus friction on the wheel; updates ``current_a``."""
         duty = self._duty
         if duty == 0.0:
-            self.current_a = 0.0
-            self.limited = False
-            return -self._b * rel_speed_rad_s
-        if self._in1 == self._in2:
+            current = 0.0
+        elif self._in1 == self._in2:
             current = -duty * self._ke * rel_speed_rad_s / self._r
         else:
             volts = duty * self._supply if self._in1 else -duty * self._supply
             current = (volts - self._ke * rel_speed_rad_s) / self._r
-        lim = self._limit
-        if current > lim:
-            current = lim
-            self.limited = True
-        elif current < -lim:
-            current = -lim
-            self.limited = True
-        else:
-            self.limited = False
         self.current_a = current
+        sq = current * current
+        self.mean_sq_a2 += self._alpha * (sq - self.mean_sq_a2)
+        mag = abs(current)
+        if mag > self.peak_a:
+            self.peak_a = mag
+        self.limited = (mag > L298_PEAK_A
+                        or self.mean_sq_a2 > L298_CONTINUOUS_A * L298_CONTINUOUS_A)
         return self._kt * current - self._b * rel_speed_rad_s
 
 
 def step_response(
     t_s: np.ndarray, volts: float, motor: MotorParams, inertia_kgm2: float
 ) -> np.ndarray:
-    """ω(t) of the wheel on a fixed frame after a voltage step (the consistent model).
-
-    Ignores the current limit, as the document's formula does.
-    """
+    """ω(t) of the wheel on a fixed frame after a voltage step (the consistent model)."""
     denom = motor.k_t_nm_a * motor.k_e_v_s_rad + motor.viscous_friction_nm_s_rad * motor.resistance_ohm
     omega_f = motor.k_t_nm_a * volts / denom
     tau_m = inertia_kgm2 * motor.resistance_ohm / denom

@@ -60,7 +60,7 @@ class SimPlant:
         self.rng = rng
         self.world = BikeWorld(bike, physics, lean_deg)
         self.imu = Gy80(bike, sensors, rng)
-        self.motor = MotorModel(motor)
+        self.motor = MotorModel(motor, dt_s=self.world.dt)
         self.dt = self.world.dt
         self._rate_hz = physics.rate_hz
         self._cpr = sensors.encoder.counts_per_rev

@@ -122,14 +122,13 @@ BridgeCommand Brain::drive(float torque, float wheel_speed) {
   float kt = v_[P_MOTOR_K_T_NM_A], ke = v_[P_MOTOR_K_E_V_S_RAD], r = v_[P_MOTOR_RESISTANCE_OHM];
   float supply = v_[P_MOTOR_BATTERY_V] - v_[P_MOTOR_L298_DROP_V];
   if (supply < 0.0f) supply = 0.0f;
+  // The L298 has no current limit: the torque is clamped to ±k_t·I_max, so the voltage
+  // stays within I_max·R of the measured wheel's back-EMF, |V − k_e·ω| ≤ I_max·R, in drive
+  // and in brake (control/driver.py).
   float lim = kt * v_[P_MOTOR_CURRENT_LIMIT_A];
-  float volts;
-  if (torque >= lim || torque <= -lim) {
-    // Saturated: full duty in the torque's direction (the current limit holds the rest).
-    volts = torque > 0.0f ? supply : -supply;
-  } else {
-    volts = torque * r / kt + ke * wheel_speed;
-  }
+  if (torque > lim) torque = lim;
+  if (torque < -lim) torque = -lim;
+  float volts = torque * r / kt + ke * wheel_speed;
   float max_duty = v_[P_CONTROLLER_OUTPUT_LIMIT_PCT] / 100.0f;
   float duty = supply > 0.0f ? fabsf(volts) / supply : 0.0f;
   if (duty > max_duty) duty = max_duty;

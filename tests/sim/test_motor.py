@@ -1,4 +1,5 @@
-"""The DC motor and the L298: step response, the S1–S4 truth table, torque and current limit."""
+"""The DC motor and the L298: step response, the S1–S4 truth table, torque, and a current that
+nothing clamps (the L298 has no limit; its ratings are flagged)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,8 @@ from hypothesis import strategies as st
 
 from control.hw import BridgeCommand
 from sim.motor import (
+    L298_CONTINUOUS_A,
+    L298_PEAK_A,
     MotorModel,
     bridge_mode,
     bridge_switches,
@@ -70,13 +73,15 @@ def test_documents_printed_step_formula_is_not_what_the_wheel_does():
     assert np.max(np.abs(w - printed)) > 0.5 * w[-1]
 
 
-def test_current_limit_slows_the_spin_up_to_constant_torque():
-    motor = MotorParams()  # 2 A
+def test_nothing_clamps_the_spin_up_current():
+    """A stalled motor at full duty draws V/R (4.6 A with the defaults), as a real L298 lets it."""
+    motor = MotorParams()
     inertia = BikeParams().wheel_spin_inertia_kgm2
     t, w = spin_up_on_fixed_frame(motor, inertia, 0.05)
-    # Early on, V/R ≈ 4.6 A is clamped to 2 A: ω̇ ≈ (k_t·2 A − b·ω)/I, not the unclamped rate.
-    slope = (w[100] - w[0]) / t[100]
-    assert slope == pytest.approx(motor.k_t_nm_a * motor.current_limit_a / inertia, rel=0.01)
+    slope = (w[10] - w[0]) / t[10]
+    stall_a = motor.supply_v / motor.resistance_ohm
+    assert stall_a > L298_PEAK_A
+    assert slope == pytest.approx(motor.k_t_nm_a * stall_a / inertia, rel=0.02)
 
 
 @pytest.mark.parametrize("in1,in2,pwm", PINS)
@@ -121,22 +126,58 @@ def test_forward_drives_positive_and_reverse_negative_torque():
     assert motor_torque(1, 0, 100, 20.0, m).torque_nm == pytest.approx(expected)
 
 
-def test_stall_current_is_clamped_to_the_limit():
+def test_stall_current_is_not_clamped_and_is_flagged_over_the_peak_rating():
     m = MotorParams()
     out = motor_torque(1, 0, 255, 0.0, m)
-    assert m.supply_v / m.resistance_ohm > m.current_limit_a
-    assert out.current_a == pytest.approx(m.current_limit_a)
-    assert out.current_limited
-    assert out.torque_nm == pytest.approx(m.max_torque_nm)
+    assert out.current_a == pytest.approx(m.supply_v / m.resistance_ohm)
+    assert out.current_a > L298_PEAK_A
+    assert out.current_limited  # over the L298's 3 A peak
+    assert out.torque_nm == pytest.approx(m.k_t_nm_a * m.supply_v / m.resistance_ohm)
+
+
+def test_braking_a_fast_wheel_shorts_more_than_the_rating():
+    m = MotorParams()
+    out = motor_torque(1, 1, 255, 120.0, m)
+    assert out.current_a == pytest.approx(-m.k_e_v_s_rad * 120.0 / m.resistance_ohm)
+    assert abs(out.current_a) > L298_PEAK_A and out.current_limited
+
+
+def _hold(model: MotorModel, pwm: int, seconds: float, dt: float = 1e-3) -> bool:
+    model.set_pins(1, 0, pwm)
+    flagged = False
+    for _ in range(round(seconds / dt)):
+        model.net_torque(0.0)
+        flagged = model.over_rating
+    return flagged
+
+
+def test_continuous_rating_is_the_rms_over_the_thermal_window():
+    m = MotorParams()
+    volts_per_amp = m.resistance_ohm / m.supply_v * 255
+    under = MotorModel(m, dt_s=1e-3)
+    assert not _hold(under, round(1.9 * volts_per_amp), 5.0)  # 1.9 A held: within 2 A DC
+    over = MotorModel(m, dt_s=1e-3)
+    assert not _hold(over, round(2.3 * volts_per_amp), 0.1)  # 2.3 A briefly: not yet
+    assert _hold(over, round(2.3 * volts_per_amp), 5.0)  # held: over the continuous rating
+    assert over.rms_a > L298_CONTINUOUS_A
+    assert over.peak_a == pytest.approx(round(2.3 * volts_per_amp) / volts_per_amp, rel=1e-9)
 
 
 @given(
     in1=st.integers(0, 1), in2=st.integers(0, 1), pwm=st.integers(0, 255),
     speed=st.floats(-400.0, 400.0), limit=st.floats(0.1, 10.0),
 )
-def test_motor_current_never_exceeds_the_limit(in1, in2, pwm, speed, limit):
+def test_current_is_what_duty_supply_back_emf_and_r_make_it(in1, in2, pwm, speed, limit):
+    """Whatever current_limit_a says (the brain's bound, not the bridge's)."""
     m = MotorParams(current_limit_a=limit)
     out = motor_torque(in1, in2, pwm, speed, m)
-    assert abs(out.current_a) <= limit + 1e-12
-    assert abs(out.torque_nm) <= m.k_t_nm_a * limit + 1e-12
-    assert math.isfinite(out.torque_nm)
+    d = pwm / 255
+    if pwm == 0:
+        expected = 0.0
+    elif in1 == in2:
+        expected = -d * m.k_e_v_s_rad * speed / m.resistance_ohm
+    else:
+        v = d * m.supply_v * (1 if in1 else -1)
+        expected = (v - m.k_e_v_s_rad * speed) / m.resistance_ohm
+    assert out.current_a == pytest.approx(expected, abs=1e-12)
+    assert out.current_limited == (abs(expected) > L298_PEAK_A)
