@@ -28,6 +28,8 @@ DEBIAN_TEST_PACKAGES = {
     "/usr/bin/avr-gcc": "gcc-avr",
     "/usr/lib/avr/include/avr/io.h": "avr-libc",
     "/usr/share/arduino/hardware/arduino/avr/cores/arduino/Arduino.h": "arduino-core-avr",
+    "/usr/bin/simavr": "simavr",
+    "/usr/include/simavr/sim_avr.h": "libsimavr-dev",
 }
 
 
