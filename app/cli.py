@@ -17,6 +17,7 @@ import math
 import sys
 from collections.abc import Sequence
 
+from app.core.actions import Push, Reset, bounds
 from app.core.params import LabParams, ParamError, fields, flatten, with_assignments
 
 
@@ -51,9 +52,10 @@ def _push(text: str) -> tuple[float, float]:
     except ValueError:
         raise argparse.ArgumentTypeError(
             f"{text!r}: expected TIME_S:IMPULSE_NS, e.g. 2.0:0.02") from None
-    if not (math.isfinite(t) and math.isfinite(j)) or t < 0 or abs(j) > 10.0:
+    lo, hi = bounds(Push, "impulse_ns")
+    if not (math.isfinite(t) and math.isfinite(j)) or t < 0 or not lo <= j <= hi:
         raise argparse.ArgumentTypeError(
-            f"{text!r}: time must be >= 0 and |impulse| <= 10 N·s, both finite")
+            f"{text!r}: time must be >= 0 and the impulse {lo:g} to {hi:g} N·s, both finite")
     return t, j
 
 
@@ -73,7 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("simulate", help="run headless as fast as possible")
     s.add_argument("--duration", type=_finite(float, 0.005, 3600.0), default=10.0, metavar="S",
                    help="simulated seconds (default 10)")
-    s.add_argument("--lean0-deg", type=_finite(float, -89.0, 89.0), default=3.0, metavar="D",
+    s.add_argument("--lean0-deg", type=_finite(float, *bounds(Reset, "lean_deg")), default=3.0, metavar="D",
                    help="starting lean in degrees, positive to the left (default 3)")
     s.add_argument("--controller", choices=_choices("controller.kind"),
                    help="balance law (default: the parameter set's, pid_wheel)")
@@ -164,7 +166,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def cmd_serve(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
-    from app.web.main import serve
+    from app.web.serving import serve
     from app.web.settings import Settings, SettingsError
 
     overrides = {k: v for k, v in {

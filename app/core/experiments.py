@@ -21,6 +21,7 @@ import numpy as np
 
 from app.core.params import LabParams
 from control.calibration import POSITIONS, Calibration, accel_six_position, gyro_still, mean3
+from sim.bench import spin_up
 from sim.imu import ACCEL_LSB_PER_G, GYRO_DPS_PER_LSB, Gy80
 from sim.motor import PWM_MAX, MotorModel, document_step_response, step_response, time_constant_s
 from sim.params import MotorParams
@@ -137,7 +138,7 @@ def pwm_for_volts(volts: float, motor: MotorParams) -> int:
 def run_step_response(motor: MotorParams, inertia_kgm2: float, volts: float,
                       keep_current_limit: bool = False, duration_s: float | None = None,
                       dt_s: float = 1e-4, points: int = 200) -> StepResponse:
-    """Step the bridge to the PWM for ``volts`` and integrate I_w·ω̇ = net torque(ω).
+    """Step the bridge to the PWM for ``volts`` and spin the wheel up (sim/bench.py).
 
     The frame is held still, so ω is both the wheel's speed and its speed relative to
     the frame. The document's formula ignores the current limit; by default so does
@@ -155,21 +156,9 @@ def run_step_response(motor: MotorParams, inertia_kgm2: float, volts: float,
         update={"current_limit_a": math.inf})
     tau_m = time_constant_s(motor, inertia_kgm2)
     duration = duration_s if duration_s is not None else 5.0 * tau_m
-    steps = max(1, round(duration / dt_s))
     model = MotorModel(sim_motor)
     model.set_pins(1, 0, pwm)
-    every = max(1, steps // points)
-    t_out, w_out = [0.0], [0.0]
-    omega = 0.0
-    for k in range(1, steps + 1):
-        # Midpoint rule: second order, so dt = 0.1 ms is far below the plot's resolution.
-        half = omega + 0.5 * dt_s * model.net_torque(omega) / inertia_kgm2
-        omega += dt_s * model.net_torque(half) / inertia_kgm2
-        if k % every == 0 or k == steps:
-            t_out.append(k * dt_s)
-            w_out.append(omega)
-    t = np.array(t_out)
-    sim = np.array(w_out)
+    t, sim = spin_up(model, inertia_kgm2, duration, dt_s, points)
     consistent = step_response(t, applied_v, motor, inertia_kgm2)
     document = document_step_response(t, applied_v, motor, inertia_kgm2)
     final = float(consistent[-1] / (1.0 - math.exp(-t[-1] / tau_m)))

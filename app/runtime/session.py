@@ -1,12 +1,14 @@
-"""A Session is one robot: its parameters, its plant and brain, and a telemetry ring.
+"""A Session is one bike as every UI sees it, over whichever Runner moves it.
 
-Every UI (the viser panel, the HTTP API, the teacher's view) calls these methods, so
-"set a gain" has one code path whoever asked. All methods are thread-safe: the real-time
-loop steps the session under the same lock, so a change lands between two control
-periods, at most one period after it was made.
+The viser panel, the HTTP API and the teacher's view call these methods, so "set a gain"
+has one code path whoever asked and whatever runs the bike (in this process, in the
+bikes' worker process, or the real robot on a serial port). The Session validates each
+action against its schema model (``app.core.actions``), refuses what its runner cannot
+do, hands the rest to the runner as a frozen command, keeps the telemetry ring the
+runner's rows arrive in, builds the display state from the newest row, and tells its
+listeners. Who may do what is not decided here: that is the web layer's access rules.
 
-The single-bike dashboard is a registry holding one session; a classroom is the same
-registry holding thirty.
+All methods are thread-safe; a change lands between two control periods.
 """
 
 from __future__ import annotations
@@ -21,30 +23,47 @@ from typing import Any
 
 import numpy as np
 
-from app.core.params import LabParams, apply_patch, flatten
-from app.core.row import FIELDS
-from app.core.simbike import SimBike, boot_calibration, brain_config
+from app.core.actions import (
+    Action,
+    Pause,
+    Push,
+    Reset,
+    Resume,
+    SetCalibration,
+    SetParams,
+    Speed,
+    Step,
+    checked,
+)
+from app.core.params import LabParams, apply_patch
+from app.core.row import FIELDS, INDEX, Row
+from app.runtime.runner import InProcessRunner, Runner
+from app.runtime.status import Status, classify, flag_names, render
 from app.runtime.telemetry import TelemetryRing
-from app.web.access import Refused
-from control.brain import Brain
 from control.calibration import Calibration
-from sim.motor import bridge_switches
-from sim.plant import SimPlant
+from sim.motor import bridge_mode, bridge_switches
 
 HISTORY_S = 60.0
-SPEED_MIN, SPEED_MAX = 0.1, 1.0
-BODY_SECTIONS = ("bike", "motor", "sensors", "physics")
+_T = INDEX["t_s"]
+
+
+class Unsupported(ValueError):
+    """This bike's runner cannot do that (a real robot cannot be pushed from here)."""
 
 
 @dataclass
 class SessionState:
-    """A snapshot for displays: the truth, the brain's belief and the bridge."""
+    """A snapshot for displays, built from the newest row: truth, belief and bridge.
+
+    ``lean_deg`` is the true lean where it is known, else (a real robot) the estimate;
+    a quantity nobody measures is None.
+    """
 
     session_id: str
     t_s: float
     lean_deg: float
     lean_est_deg: float
-    gravity_lean_deg: float
+    gravity_lean_deg: float | None
     lean_rate_deg_s: float
     wheel_speed_rad_s: float
     wheel_speed_est_rad_s: float
@@ -55,7 +74,7 @@ class SessionState:
     in2: int
     bridge: str
     switches: tuple[int, int, int, int]
-    motor_current_a: float
+    motor_current_a: float | None
     motor_torque_nm: float
     torque_demand_nm: float
     current_limited: bool
@@ -64,7 +83,9 @@ class SessionState:
     armed: bool
     paused: bool
     speed: float
-    status: str
+    status: str  # the condition in words (render of the two below)
+    condition: Status
+    flags: tuple[str, ...]
     controller: str
     estimator: str
     params_version: int
@@ -81,11 +102,16 @@ class Experiment:
     result: dict[str, Any] = field(default_factory=dict)
 
 
+def _known(x: float) -> float | None:
+    return x if math.isfinite(x) else None
+
+
 class Session:
-    """One simulated robot, stepped by the real-time loop."""
+    """One bike: parameters, status, telemetry and listeners over a Runner."""
 
     def __init__(self, params: LabParams | None = None, seed: int = 0,
-                 session_id: str | None = None, lean_deg: float = 2.0) -> None:
+                 session_id: str | None = None, lean_deg: float = 2.0,
+                 runner: Runner | None = None) -> None:
         self.id = session_id or secrets.token_urlsafe(6)
         self.lock = threading.RLock()
         self.params = params or LabParams()
@@ -93,218 +119,226 @@ class Session:
         self.params_version = 0
         self.paused = False
         self.speed = 1.0
-        self._step_requests = 0
-        self._time_debt_s = 0.0
-        self.bike = SimBike(self.params, seed=seed, lean_deg=lean_deg)
-        self.calibration = self.bike.calibration
-        self.telemetry = TelemetryRing(FIELDS, int(HISTORY_S * self.params.controller.rate_hz))
         self.created_at = time.monotonic()
         self.last_seen = self.created_at
         self.steps = 0
         self.listeners: list[Callable[[Session], None]] = []
         self.last_push_ns = 0.0
-        # Access policy, set by the registry: may non-operators change this bike, and which
-        # parameters has the teacher locked.
+        # Policy data the registry keeps here for the web layer's access rules to read.
         self.open_to_students = True
         self.locked: frozenset[str] = frozenset()
         self.challenge = ""
-        self._record()
+        self._rows = threading.Condition(threading.Lock())
+        self.telemetry = TelemetryRing(FIELDS, self._capacity(self.params.controller.rate_hz))
+        self._latest: tuple | None = None
+        self._notify_on_row = False
+        self.runner: Runner = runner or InProcessRunner(self.params, seed, lean_deg)
+        self.calibration: Calibration = self.runner.start(self)
 
-    def _check(self, operator: bool, patch: dict[str, Any] | None = None) -> None:
-        if operator:
-            return
-        if not self.open_to_students:
-            raise Refused("this bike is shared: only the teacher can change it (you may push it)")
-        if patch:
-            names = sorted(n for n in flatten(patch) if n in self.locked)
-            if names:
-                raise Refused(f"locked by the teacher: {', '.join(names)}")
+    # ---- what the runner can do ---------------------------------------------------------
+    @property
+    def kind(self) -> str:
+        return self.runner.kind
 
-    # ---- what UIs call -------------------------------------------------------------
-    def update_params(self, patch: dict[str, Any], operator: bool = True) -> LabParams:
-        """Apply a partial nested update, or raise ParamError/Refused and change nothing."""
-        self._check(operator, patch if isinstance(patch, dict) else None)
+    @property
+    def capabilities(self) -> frozenset[str]:
+        """The commands this bike takes, by name (``push``, ``reset``, ...)."""
+        return frozenset(c.__name__.lower() for c in self.runner.capabilities)
+
+    @property
+    def dt_control(self) -> float:
+        return 1.0 / self.params.controller.rate_hz
+
+    def _apply(self, command: Action) -> Any:
+        kind = type(command)
+        if kind not in self.runner.capabilities:
+            raise Unsupported(self.runner.refusals.get(
+                kind, f"this bike cannot {kind.__name__.lower()}"))
+        return self.runner.apply(command)
+
+    # ---- what UIs call ------------------------------------------------------------------
+    def update_params(self, patch: dict[str, Any]) -> LabParams:
+        """Apply a partial nested update, or raise ParamError and change nothing."""
         with self.lock:
-            new = apply_patch(self.params, patch)
-            self._install(new)
-            return new
+            return self._install(apply_patch(self.params, patch))
 
-    def replace_params(self, params: LabParams, operator: bool = True) -> LabParams:
+    def replace_params(self, params: LabParams) -> LabParams:
         """Install a whole, already validated parameter set (a preset)."""
-        if not operator:
-            changed = {k: v for k, v in flatten(params.model_dump()).items()
-                       if flatten(self.params.model_dump()).get(k) != v}
-            self._check(operator, changed)
         with self.lock:
-            self._install(params)
-            return params
+            return self._install(params)
 
     def push(self, impulse_ns: float, height_m: float | None = None) -> None:
         """A shove of ``impulse_ns`` N·s (positive to the left) at the axle or ``height_m``."""
-        if not math.isfinite(impulse_ns) or (height_m is not None and not math.isfinite(height_m)):
-            raise ValueError("impulse and height must be finite")
+        command = checked(Push, impulse_ns=impulse_ns, height_m=height_m)
         with self.lock:
-            self.bike.plant.push(impulse_ns, height_m)
-            self.last_push_ns = impulse_ns
-        self._notify()
+            self._notify_on_row = True  # displays hear of it with the first row that has it
+            try:
+                self._apply(command)
+            except Exception:
+                self._notify_on_row = False
+                raise
+            self.last_push_ns = command.impulse_ns
 
-    def reset(self, lean_deg: float = 0.0, operator: bool = True) -> None:
+    def reset(self, lean_deg: float = 0.0) -> None:
         """Stand the bike up at ``lean_deg`` and reboot its brain (gyro recalibrated)."""
-        if not math.isfinite(lean_deg) or abs(lean_deg) >= 89.0:
-            raise ValueError("lean_deg must be finite and within ±89°")
-        self._check(operator)
+        command = checked(Reset, lean_deg=lean_deg)
         with self.lock:
-            accel = self.calibration
-            self.bike.plant.reset(lean_deg)
-            gyro = boot_calibration(self.bike.plant, self.params)
-            self.calibration = Calibration(accel.accel_sensitivity, accel.accel_bias,
-                                           gyro.gyro_bias, source=accel.source)
-            self.bike.calibration = self.calibration
-            self.bike.brain = Brain(brain_config(self.params, self.calibration))
-            self.telemetry.clear()
-            self._time_debt_s = 0.0
-            self._record()
+            calibration = self._apply(command)
+            if calibration is not None:
+                self.calibration = calibration
         self._notify()
 
-    def pause(self, operator: bool = True) -> None:
-        self._check(operator)
+    def pause(self) -> None:
         with self.lock:
+            self._apply(Pause())
             self.paused = True
         self._notify()
 
-    def resume(self, operator: bool = True) -> None:
-        self._check(operator)
+    def resume(self) -> None:
         with self.lock:
+            self._apply(Resume())
             self.paused = False
         self._notify()
 
-    def single_step(self, periods: int = 1, operator: bool = True) -> None:
+    def single_step(self, periods: int = 1) -> None:
         """While paused, advance exactly ``periods`` control periods."""
-        self._check(operator)
+        command = checked(Step, periods=periods)
         with self.lock:
+            self._apply(command)
             self.paused = True
-            self._step_requests += periods
         self._notify()
 
-    def set_speed(self, speed: float, operator: bool = True) -> None:
-        if not (math.isfinite(speed) and SPEED_MIN <= speed <= SPEED_MAX):
-            raise ValueError(f"speed must be between {SPEED_MIN} and {SPEED_MAX}")
-        self._check(operator)
+    def set_speed(self, speed: float) -> None:
+        command = checked(Speed, speed=speed)
         with self.lock:
-            self.speed = speed
+            self._apply(command)
+            self.speed = command.speed
         self._notify()
 
-    def apply_calibration(self, calibration: Calibration, operator: bool = True) -> None:
+    def apply_calibration(self, calibration: Calibration) -> None:
         """Give the brain new calibration values (as writing them to EEPROM would)."""
-        self._check(operator)
+        if not isinstance(calibration, Calibration):
+            raise ValueError("a calibration must be a Calibration")
         with self.lock:
+            self._apply(SetCalibration(calibration=calibration))
             self.calibration = calibration
-            self.bike.calibration = calibration
-            self.bike.brain.configure(brain_config(self.params, calibration))
         self._notify()
 
-    # ---- what displays read -----------------------------------------------------------
+    def close(self) -> None:
+        """Free the bike where it runs (the registry reaped or removed it)."""
+        self.runner.close()
+
+    # ---- what displays read ---------------------------------------------------------------
+    def latest(self) -> Row:
+        """The newest row."""
+        with self._rows:
+            values = self._latest
+        if values is None:
+            raise LookupError("no row yet")
+        return Row.of(values)
+
     def state(self) -> SessionState:
-        with self.lock:
-            s = self.bike.plant.state()
-            b = self.bike.brain
-            p = self.params
-            no_load = p.motor.no_load_speed_rad_s
-            return SessionState(
-                session_id=self.id,
-                t_s=s.t_s,
-                lean_deg=math.degrees(s.lean_rad),
-                lean_est_deg=math.degrees(b.lean_rad),
-                gravity_lean_deg=math.degrees(b.gravity_lean_rad),
-                lean_rate_deg_s=math.degrees(s.lean_rate_rad_s),
-                wheel_speed_rad_s=s.wheel_speed_rad_s,
-                wheel_speed_est_rad_s=b.wheel_speed_rad_s,
-                wheel_angle_rad=s.wheel_angle_rad,
-                wheel_no_load_speed_rad_s=no_load,
-                pwm_duty=s.pwm,
-                in1=s.in1,
-                in2=s.in2,
-                bridge=s.bridge,
-                switches=bridge_switches(s.in1, s.in2, s.pwm),
-                motor_current_a=s.motor_current_a,
-                motor_torque_nm=s.motor_torque_nm,
-                torque_demand_nm=b.torque_demand_nm,
-                current_limited=s.current_limited,
-                push_force_n=s.push_force_n,
-                fallen=s.fallen,
-                armed=b.armed,
-                paused=self.paused,
-                speed=self.speed,
-                status=self._status(s, b.armed, no_load),
-                controller=p.controller.kind,
-                estimator=p.estimator.kind,
-                params_version=self.params_version,
-            )
+        r = self.latest()
+        p = self.params
+        no_load = p.motor.no_load_speed_rad_s
+        link = self.runner.link()
+        status, flags = classify(r, controller_off=p.controller.kind == "off",
+                                 no_load_speed_rad_s=no_load, paused=self.paused, link=link)
+        lean = r.lean_deg if math.isfinite(r.lean_deg) else r.lean_est_deg
+        push = r.push_force_n if math.isfinite(r.push_force_n) else 0.0
+        return SessionState(
+            session_id=self.id, t_s=r.t_s, lean_deg=lean, lean_est_deg=r.lean_est_deg,
+            gravity_lean_deg=_known(r.gravity_lean_deg), lean_rate_deg_s=r.lean_rate_deg_s,
+            wheel_speed_rad_s=r.wheel_speed_rad_s, wheel_speed_est_rad_s=r.wheel_speed_est_rad_s,
+            wheel_angle_rad=r.wheel_angle_rad, wheel_no_load_speed_rad_s=no_load,
+            pwm_duty=r.pwm_duty, in1=r.in1, in2=r.in2,
+            bridge=bridge_mode(r.in1, r.in2, r.pwm_duty),
+            switches=bridge_switches(r.in1, r.in2, r.pwm_duty),
+            motor_current_a=_known(r.motor_current_a), motor_torque_nm=r.motor_torque_nm,
+            torque_demand_nm=r.torque_demand_nm, current_limited=bool(r.current_limited),
+            push_force_n=push, fallen=bool(r.fallen), armed=bool(r.armed),
+            paused=self.paused, speed=self.speed,
+            status=render(status, flags, link.note), condition=status,
+            flags=flag_names(flags), controller=p.controller.kind, estimator=p.estimator.kind,
+            params_version=self.params_version,
+        )
 
     def history(self, seconds: float = HISTORY_S, max_rows: int | None = None) -> np.ndarray:
         """The last ``seconds`` of telemetry (every k-th row if ``max_rows`` is given)."""
-        with self.lock:
+        with self._rows:
             return self.telemetry.last_seconds(seconds, max_rows=max_rows)
 
-    def _status(self, s, armed: bool, no_load: float) -> str:
-        words = []
-        if s.fallen:
-            words.append("fallen")
-        elif not armed:
-            words.append("motor cut: tilted past the cutoff")
-        elif self.params.controller.kind == "off":
-            words.append("motor off: falling freely")
-        else:
-            words.append("balancing")
-        if abs(s.wheel_speed_rad_s) > 0.9 * no_load:
-            words.append("wheel saturated")
-        if s.current_limited:
-            words.append("motor at its current limit")
-        if self.paused:
-            words.append("paused")
-        return ", ".join(words)
+    def wait_until(self, t_s: float, timeout_s: float = 2.0) -> bool:
+        """Block until a row at or after simulated time ``t_s`` has arrived (or timeout)."""
+        deadline = time.monotonic() + timeout_s
+        with self._rows:
+            while self._latest is None or self._latest[_T] < t_s - 1e-9:
+                left = deadline - time.monotonic()
+                if left <= 0 or not self._rows.wait(left):
+                    return self._latest is not None and self._latest[_T] >= t_s - 1e-9
+        return True
 
     # ---- what the loop calls -----------------------------------------------------------
     def tick(self, tick_s: float) -> int:
-        """Advance by one loop tick of wall time ``tick_s``, scaled by the speed.
+        """Advance by one loop tick of wall time ``tick_s`` (whole control periods only)."""
+        return self.runner.tick(tick_s)
 
-        Simulated time moves in whole control periods only; returns how many ran.
-        """
-        with self.lock:
-            dt = self.bike.dt_control
-            if self.paused:
-                n = self._step_requests
-                self._step_requests = 0
-            else:
-                self._time_debt_s += tick_s * self.speed
-                n = int(self._time_debt_s / dt + 1e-9)
-                self._time_debt_s -= n * dt
-            for _ in range(n):
-                self.bike.step()
-                self.steps += 1
-                self._record()
-        return n
+    # ---- the runner's side (RowSink) -----------------------------------------------------
+    def put(self, values: tuple) -> None:
+        with self._rows:
+            self.telemetry.append(values)
+            self._latest = values
+            self.steps += 1
+            self._rows.notify_all()
+        if self._notify_on_row:
+            self._notify_on_row = False
+            self._notify()
 
-    # ---- internals ------------------------------------------------------------------
-    def _record(self) -> None:
-        self.telemetry.append(self.bike.row().values())
-
-    def _install(self, new: LabParams) -> None:
-        old = self.params
-        if new == old:
+    def put_block(self, rows: np.ndarray) -> None:
+        if not len(rows):
             return
-        bike = self.bike
-        if any(getattr(old, s) != getattr(new, s) for s in BODY_SECTIONS):
-            plant = SimPlant(new.bike, new.motor, new.sensors, new.physics, bike.rng)
-            plant.carry_over(bike.plant)
-            bike.plant = plant
-        bike.params = new
-        bike.brain.configure(brain_config(new, self.calibration))
-        if new.controller.rate_hz != old.controller.rate_hz:
-            self.telemetry = TelemetryRing(FIELDS, int(HISTORY_S * new.controller.rate_hz))
-        self.params = new
-        self.params_version += 1
+        with self._rows:
+            self.telemetry.extend(rows)
+            self._latest = tuple(rows[-1].tolist())
+            self.steps += len(rows)
+            self._rows.notify_all()
+        if self._notify_on_row:
+            self._notify_on_row = False
+            self._notify()
+
+    def restart(self, rate_hz: float) -> None:
+        with self._rows:
+            capacity = self._capacity(rate_hz)
+            if capacity != self.telemetry.capacity:
+                self.telemetry = TelemetryRing(FIELDS, capacity)
+            else:
+                self.telemetry.clear()
+
+    def adopt(self, params: LabParams | None = None,
+              calibration: Calibration | None = None) -> None:
+        # No lock here: a runner calls this holding its own, maybe while a command holds ours.
+        if params is not None and params != self.params:
+            self.params = params
+            self.params_version += 1
+        if calibration is not None:
+            self.calibration = calibration
         self._notify()
+
+    # ---- internals ------------------------------------------------------------------------
+    @staticmethod
+    def _capacity(rate_hz: float) -> int:
+        return int(HISTORY_S * rate_hz)
+
+    def _install(self, new: LabParams) -> LabParams:
+        if new == self.params:
+            return new
+        in_force = self._apply(SetParams(params=new))
+        new = in_force if isinstance(in_force, LabParams) else new
+        if new != self.params:
+            self.params = new
+            self.params_version += 1
+        self._notify()
+        return new
 
     def _notify(self) -> None:
         for fn in list(self.listeners):

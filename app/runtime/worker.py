@@ -2,18 +2,17 @@
 
 In one process the loop shares the GIL with uvicorn's event loop, viser's event loop and
 the 3D display thread; with a classroom of bikes it falls behind real time although the
-bikes' own work fits easily in each period. A ``SimHost`` starts one worker process (the
-"spawn" context: the server already runs threads) that runs a ``RealTimeLoop`` over plain
-``Session`` objects. The server holds a ``RemoteSession`` for each, with the interface
-every UI uses:
+bikes' own work fits easily in each period. A ``SimHost`` starts one worker process (a
+fresh interpreter: the server already runs threads) that runs a ``RealTimeLoop`` over
+plain ``InProcessRunner`` objects. The server holds a ``Session`` for each bike, over a
+``WorkerRunner``:
 
-- changes are validated here first (a bad value or a refused caller raises here and
-  nothing is sent), then the validated ``LabParams`` go to the worker;
-- push, reset, pause, resume, single step, speed and calibration go as messages; each
+- the Session validates every action first (a bad value raises there and nothing is
+  sent), then the command, a frozen ``app.core.actions`` model, goes to the worker; each
   call returns once the worker has applied it and run a tick after it;
-- every tick the worker sends one batch with every bike's new telemetry rows (and, twice
-  a second, its loop statistics); a receiver thread here fills each session's telemetry
-  ring and its latest state.
+- every tick the worker sends one batch with every bike's new rows (``Row`` layout,
+  float64) and, twice a second, its loop statistics; a receiver thread here delivers
+  each bike's rows to its Session, in order.
 
 The worker exits when the server stops it, and on its own when the server dies (its end
 of the command pipe closes, or its parent process is gone).
@@ -24,28 +23,27 @@ from __future__ import annotations
 import contextlib
 import gc
 import itertools
-import math
 import os
+import secrets
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Mapping
 from multiprocessing.connection import Connection, Pipe
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 
+from app.core.actions import Action
 from app.core.params import LabParams
-from app.core.row import FIELDS, WIDTH, Row
+from app.core.row import WIDTH
 from app.runtime.loop import LoopStats, RealTimeLoop
-from app.runtime.session import HISTORY_S, SPEED_MAX, SPEED_MIN, Session, SessionState
-from app.runtime.telemetry import TelemetryRing
+from app.runtime.runner import SIM_COMMANDS, InProcessRunner, RowSink
+from app.runtime.session import Session
+from app.runtime.status import SIMULATED, LinkInfo
 from control.calibration import Calibration
-from sim.motor import bridge_mode, bridge_switches
 
-# Each row the worker sends is a ``Row``: WIDTH float64 values in its column order.
 STATS_EVERY_S = 0.5
 CREATE_TIMEOUT_S = 30.0
 COMMAND_TIMEOUT_S = 5.0
@@ -58,38 +56,34 @@ class HostError(RuntimeError):
 
 # ---- the worker process -------------------------------------------------------------------
 
-class _HostedSession(Session):
-    """A Session that also keeps the rows it recorded since the last batch."""
+class _Outbox:
+    """A runner's sink in the worker: the rows since the last batch, and any restart."""
 
-    def __init__(self, *args, **kwargs) -> None:
-        self.outbox = 0  # rows recorded since the last batch
-        self.cleared = 0  # the new ring's capacity when the history was wiped, else 0
-        super().__init__(*args, **kwargs)
+    def __init__(self) -> None:
+        self.rows: list[tuple] = []
+        self.restarted = 0.0  # the new control rate if the history was wiped, else 0
 
-    def _record(self) -> None:
-        super()._record()
-        self.outbox += 1
+    def put(self, values: tuple) -> None:
+        self.rows.append(values)
 
-    def take(self) -> tuple[np.ndarray, int]:
-        """The rows recorded since the last call, under the lock."""
-        n, self.outbox = min(self.outbox, len(self.telemetry)), 0
-        cleared, self.cleared = self.cleared, 0
-        if n == 0:
-            return _EMPTY, cleared
-        return self.telemetry.last_rows(n), cleared
+    def put_block(self, rows: np.ndarray) -> None:
+        self.rows.extend(map(tuple, rows.tolist()))
 
-    def _install(self, new: LabParams) -> None:
-        ring = self.telemetry
-        super()._install(new)
-        if self.telemetry is not ring:  # a new control rate: the history starts again
-            self.outbox = 0
-            self.cleared = self.telemetry.capacity
+    def restart(self, rate_hz: float) -> None:
+        self.rows.clear()
+        self.restarted = rate_hz
 
-    def reset(self, lean_deg: float = 0.0, operator: bool = True) -> None:
-        with self.lock:
-            self.outbox = 0
-            self.cleared = self.telemetry.capacity
-            super().reset(lean_deg, operator)
+    def adopt(self, params=None, calibration=None) -> None:
+        pass
+
+
+class _Hosted:
+    def __init__(self, runner: InProcessRunner) -> None:
+        self.runner = runner
+        self.outbox = _Outbox()
+
+    def tick(self, period: float) -> int:
+        return self.runner.tick(period)
 
 
 class _Worker:
@@ -97,8 +91,8 @@ class _Worker:
         self.commands = commands
         self.data = data
         self.send_lock = threading.Lock()
-        self.sessions: dict[str, _HostedSession] = {}
-        self.order: list[_HostedSession] = []
+        self.bikes: dict[str, _Hosted] = {}
+        self.order: list[_Hosted] = []
         self.done: list[tuple[int, Any]] = []  # acknowledgements of commands just applied
         self.due: list[tuple[int, Any]] = []  # ... sent after one more tick has run
         self.done_lock = threading.Lock()
@@ -113,12 +107,13 @@ class _Worker:
     def tick(self, period: float) -> int:
         """Called by the loop after every bike: send this tick's batch."""
         heads, rows = [], []
-        for s in self.order:
-            with s.lock:
-                out, cleared = s.take()
-                heads.append((s.id, len(out), cleared, s.paused, s.params_version))
-            if len(out):
-                rows.append(out)
+        for sid, b in list(self.bikes.items()):
+            with b.runner.lock:
+                out, b.outbox.rows = b.outbox.rows, []
+                restarted, b.outbox.restarted = b.outbox.restarted, 0.0
+            if out or restarted:
+                heads.append((sid, len(out), restarted))
+                rows.extend(out)
         with self.done_lock:
             acks, self.due, self.done = self.due, self.done, []
         stats = None
@@ -131,7 +126,7 @@ class _Worker:
                 self.loop._stop.set()
                 with contextlib.suppress(OSError):
                     self.commands.close()
-        block = (np.concatenate(rows) if rows else _EMPTY).tobytes()
+        block = (np.array(rows, dtype=np.float64) if rows else _EMPTY).tobytes()
         try:
             with self.send_lock:
                 self.data.send((heads, block, acks, stats))
@@ -140,39 +135,19 @@ class _Worker:
             self.loop._stop.set()
         return 0
 
-    def apply(self, msg: tuple) -> Any:
-        op, sid, *args = msg
-        if op == "create":
-            params, seed, lean_deg = args
-            s = _HostedSession(params, seed=seed, session_id=sid, lean_deg=lean_deg)
-            self.sessions[sid] = s
-            self.order = list(self.sessions.values())
-            return s.calibration
-        if op == "remove":
-            if self.sessions.pop(sid, None) is not None:
-                self.order = list(self.sessions.values())
+    def apply(self, sid: str, command: Any) -> Any:
+        if isinstance(command, tuple) and command[0] == "create":
+            _, params, seed, lean_deg = command
+            b = _Hosted(InProcessRunner(params, seed, lean_deg))
+            calibration = b.runner.start(b.outbox)
+            self.bikes[sid] = b
+            self.order = [x.runner for x in self.bikes.values()]
+            return calibration
+        if command == "remove":
+            if self.bikes.pop(sid, None) is not None:
+                self.order = [x.runner for x in self.bikes.values()]
             return None
-        s = self.sessions[sid]
-        if op == "params":
-            s.replace_params(args[0])
-        elif op == "push":
-            s.push(*args)
-        elif op == "reset":
-            s.reset(args[0])
-            return s.calibration
-        elif op == "pause":
-            s.pause()
-        elif op == "resume":
-            s.resume()
-        elif op == "step":
-            s.single_step(args[0])
-        elif op == "speed":
-            s.set_speed(args[0])
-        elif op == "calibration":
-            s.apply_calibration(args[0])
-        else:
-            raise ValueError(f"unknown command {op!r}")
-        return None
+        return self.bikes[sid].runner.apply(command)
 
     def run(self) -> None:
         sys.setswitchinterval(0.001)
@@ -186,7 +161,7 @@ class _Worker:
             if msg is None:
                 break
             try:
-                result = ("ok", self.apply(msg))
+                result = ("ok", self.apply(*msg))
             except Exception as exc:  # report it; the other bikes go on
                 result = ("error", f"{type(exc).__name__}: {exc}")
             with self.done_lock:
@@ -217,7 +192,7 @@ class SimHost:
         self._seq = itertools.count(1)
         self._waiting: dict[int, list] = {}
         self._waiting_lock = threading.Lock()
-        self._sessions: dict[str, RemoteSession] = {}
+        self._runners: dict[str, WorkerRunner] = {}
         self._receiver: threading.Thread | None = None
         self._stats = LoopStats(tick_hz, 0.0, 0.0, 0.0, 0, 0, 0.0)
 
@@ -284,10 +259,13 @@ class SimHost:
 
     # ---- sessions ---------------------------------------------------------------------
     def session(self, params: LabParams | None = None, seed: int = 0,
-                session_id: str | None = None, lean_deg: float = 2.0) -> RemoteSession:
+                session_id: str | None = None, lean_deg: float = 2.0) -> Session:
         """A new bike in the worker (the registry's session factory)."""
         self.start()
-        return RemoteSession(self, params, seed=seed, session_id=session_id, lean_deg=lean_deg)
+        params = params or LabParams()
+        sid = session_id or secrets.token_urlsafe(6)
+        runner = WorkerRunner(self, sid, params, seed, lean_deg)
+        return Session(params, seed=seed, session_id=sid, runner=runner)
 
     def command(self, msg: tuple, timeout: float = COMMAND_TIMEOUT_S) -> Any:
         """Send one command and wait until the worker has applied it and ticked once more."""
@@ -301,7 +279,7 @@ class SimHost:
             with self._send_lock:
                 self._commands.send((seq, msg))
             if not slot[0].wait(timeout):
-                raise HostError(f"the bikes' process did not answer {msg[0]!r} in {timeout} s")
+                raise HostError(f"the bikes' process did not answer {msg[1]!r} in {timeout} s")
         except (OSError, ValueError) as exc:
             raise HostError(f"the bikes' process is gone: {exc}") from None
         finally:
@@ -313,9 +291,9 @@ class SimHost:
         return value
 
     def forget(self, session_id: str) -> None:
-        self._sessions.pop(session_id, None)
+        self._runners.pop(session_id, None)
         with contextlib.suppress(HostError):
-            self.command(("remove", session_id))
+            self.command((session_id, "remove"))
 
     def _fail_waiting(self, reason: str) -> None:
         with self._waiting_lock:
@@ -334,10 +312,10 @@ class SimHost:
                 break
             rows = np.frombuffer(block, dtype=np.float64).reshape(-1, width)
             i = 0
-            for sid, n, cleared, paused, version in heads:
-                s = self._sessions.get(sid)
-                if s is not None:
-                    s._take(rows[i:i + n], cleared, paused, version)
+            for sid, n, restarted in heads:
+                r = self._runners.get(sid)
+                if r is not None:
+                    r.deliver(rows[i:i + n], restarted)
                 i += n
             if stats is not None:
                 self._stats = stats
@@ -351,173 +329,51 @@ class SimHost:
         self._fail_waiting("the bikes' process has stopped")
 
 
-class RemoteSession:
-    """A bike stepped in the worker, with the interface of a ``Session``."""
+class WorkerRunner:
+    """A bike stepped in the worker process: commands go there, its rows come back."""
 
-    def __init__(self, host: SimHost, params: LabParams | None = None, seed: int = 0,
-                 session_id: str | None = None, lean_deg: float = 2.0) -> None:
-        import secrets
+    kind = "worker"
+    capabilities = SIM_COMMANDS
+    refusals: Mapping[type[Action], str] = {}
 
+    def __init__(self, host: SimHost, session_id: str, params: LabParams, seed: int = 0,
+                 lean_deg: float = 2.0) -> None:
         self.host = host
-        self.id = session_id or secrets.token_urlsafe(6)
-        self.lock = threading.RLock()
-        self._data_lock = threading.Lock()
-        self.params = params or LabParams()
-        self.seed = seed
-        self.params_version = 0
-        self._worker_version = 0
-        self.paused = False
-        self.speed = 1.0
-        self.telemetry = TelemetryRing(FIELDS, int(HISTORY_S * self.params.controller.rate_hz))
-        self._latest: np.ndarray | None = None
-        self.created_at = time.monotonic()
-        self.last_seen = self.created_at
-        self.listeners: list[Callable[[Any], None]] = []
-        self.last_push_ns = 0.0
-        self.open_to_students = True
-        self.locked: frozenset[str] = frozenset()
-        self.challenge = ""
-        self.bike = SimpleNamespace(dt_control=1.0 / self.params.controller.rate_hz)
-        host._sessions[self.id] = self
+        self.id = session_id
+        self._create = ("create", params, seed, lean_deg)
+        self._sink: RowSink | None = None
+
+    def start(self, sink: RowSink) -> Calibration:
+        self._sink = sink
+        self.host._runners[self.id] = self
         try:
-            self.calibration: Calibration = host.command(
-                ("create", self.id, self.params, seed, lean_deg), timeout=CREATE_TIMEOUT_S)
+            return self.host.command((self.id, self._create), timeout=CREATE_TIMEOUT_S)
         except Exception:
-            host._sessions.pop(self.id, None)
+            self.host._runners.pop(self.id, None)
             raise
 
-    # ---- from the receiver thread ---------------------------------------------------
-    def _take(self, rows: np.ndarray, cleared: int, paused: bool, version: int) -> None:
-        with self._data_lock:
-            if cleared:
-                if cleared != self.telemetry.capacity:
-                    self.telemetry = TelemetryRing(FIELDS, cleared)
-                else:
-                    self.telemetry.clear()
-            if len(rows):
-                self.telemetry.extend(rows)
-                self._latest = rows[-1].copy()
-            self.paused = paused
-            self._worker_version = version
-
-    # ---- policy, as Session ---------------------------------------------------------
-    _check = Session._check
-
-    def _send(self, *msg) -> Any:
-        return self.host.command((msg[0], self.id, *msg[1:]))
-
-    # ---- what UIs call -------------------------------------------------------------
-    # The same checks and validation as an in-process bike (ParamError/Refused, nothing
-    # sent); ``_install`` then hands the new set to the worker.
-    update_params = Session.update_params
-    replace_params = Session.replace_params
-
-    def _install(self, new: LabParams) -> None:
-        if new == self.params:
+    def deliver(self, rows: np.ndarray, restarted: float) -> None:
+        """From the receiver thread: this bike's rows of one batch, in order."""
+        sink = self._sink
+        if sink is None:
             return
-        self._send("params", new)
-        self.params = new
-        self.bike = SimpleNamespace(dt_control=1.0 / new.controller.rate_hz)
-        self.params_version += 1
-        self._notify()
+        if restarted:
+            sink.restart(restarted)
+        sink.put_block(rows)
 
-    def push(self, impulse_ns: float, height_m: float | None = None) -> None:
-        if not math.isfinite(impulse_ns) or (height_m is not None and not math.isfinite(height_m)):
-            raise ValueError("impulse and height must be finite")
-        with self.lock:
-            self._send("push", impulse_ns, height_m)
-            self.last_push_ns = impulse_ns
-        self._notify()
+    def apply(self, command: Action) -> Any:
+        return self.host.command((self.id, command))
 
-    def reset(self, lean_deg: float = 0.0, operator: bool = True) -> None:
-        if not math.isfinite(lean_deg) or abs(lean_deg) >= 89.0:
-            raise ValueError("lean_deg must be finite and within ±89°")
-        self._check(operator)
-        with self.lock:
-            self.calibration = self._send("reset", lean_deg)
-        self._notify()
+    def tick(self, tick_s: float) -> int:
+        return 0  # the worker paces this bike
 
-    def pause(self, operator: bool = True) -> None:
-        self._check(operator)
-        with self.lock:
-            self._send("pause")
-        self._notify()
-
-    def resume(self, operator: bool = True) -> None:
-        self._check(operator)
-        with self.lock:
-            self._send("resume")
-        self._notify()
-
-    def single_step(self, periods: int = 1, operator: bool = True) -> None:
-        self._check(operator)
-        with self.lock:
-            self._send("step", int(periods))
-        self._notify()
-
-    def set_speed(self, speed: float, operator: bool = True) -> None:
-        if not (math.isfinite(speed) and SPEED_MIN <= speed <= SPEED_MAX):
-            raise ValueError(f"speed must be between {SPEED_MIN} and {SPEED_MAX}")
-        self._check(operator)
-        with self.lock:
-            self._send("speed", speed)
-            self.speed = speed
-        self._notify()
-
-    def apply_calibration(self, calibration: Calibration, operator: bool = True) -> None:
-        self._check(operator)
-        with self.lock:
-            self._send("calibration", calibration)
-            self.calibration = calibration
-        self._notify()
+    def link(self) -> LinkInfo:
+        return SIMULATED
 
     def close(self) -> None:
         """Drop this bike from the worker (the registry reaped or removed it)."""
+        self._sink = None
         self.host.forget(self.id)
 
-    # ---- what displays read -----------------------------------------------------------
-    def state(self) -> SessionState:
-        with self._data_lock:
-            r = self._latest
-            paused, version = self.paused, self._worker_version
-        if r is None:
-            r = np.zeros(WIDTH)
-        row = Row.of(r)
-        p = self.params
-        no_load = p.motor.no_load_speed_rad_s
-        pwm, in1, in2 = row.pwm_duty, row.in1, row.in2
-        shown = SimpleNamespace(fallen=bool(row.fallen), wheel_speed_rad_s=row.wheel_speed_rad_s,
-                                current_limited=bool(row.current_limited))
-        return SessionState(
-            session_id=self.id, t_s=row.t_s, lean_deg=row.lean_deg,
-            lean_est_deg=row.lean_est_deg, gravity_lean_deg=row.gravity_lean_deg,
-            lean_rate_deg_s=row.lean_rate_deg_s, wheel_speed_rad_s=row.wheel_speed_rad_s,
-            wheel_speed_est_rad_s=row.wheel_speed_est_rad_s, wheel_angle_rad=row.wheel_angle_rad,
-            wheel_no_load_speed_rad_s=no_load, pwm_duty=pwm, in1=in1, in2=in2,
-            bridge=bridge_mode(in1, in2, pwm), switches=bridge_switches(in1, in2, pwm),
-            motor_current_a=row.motor_current_a, motor_torque_nm=row.motor_torque_nm,
-            torque_demand_nm=row.torque_demand_nm, current_limited=bool(row.current_limited),
-            push_force_n=row.push_force_n, fallen=bool(row.fallen), armed=bool(row.armed),
-            paused=paused, speed=self.speed,
-            status=Session._status(self, shown, bool(row.armed), no_load),
-            controller=p.controller.kind, estimator=p.estimator.kind,
-            params_version=version,
-        )
 
-    def history(self, seconds: float = HISTORY_S, max_rows: int | None = None) -> np.ndarray:
-        with self._data_lock:
-            return self.telemetry.last_seconds(seconds, max_rows=max_rows)
-
-    def tick(self, tick_s: float) -> int:
-        """The worker paces this bike: nothing to do here."""
-        return 0
-
-    def _notify(self) -> None:
-        for fn in list(self.listeners):
-            try:
-                fn(self)
-            except Exception:  # a broken display must never stop the bike
-                pass
-
-
-__all__ = ["HostError", "RemoteSession", "SimHost"]
+__all__ = ["HostError", "SimHost", "WorkerRunner"]

@@ -80,9 +80,9 @@ def test_reset_pause_and_exact_steps(host):
     time.sleep(0.1)
     assert s.state().t_s == t0
     s.single_step(7)
-    assert wait_for(lambda: s.state().t_s >= t0 + 7 * s.bike.dt_control - 1e-9, 2.0)
+    assert wait_for(lambda: s.state().t_s >= t0 + 7 * s.dt_control - 1e-9, 2.0)
     time.sleep(0.05)
-    assert round((s.state().t_s - t0) / s.bike.dt_control) == 7
+    assert round((s.state().t_s - t0) / s.dt_control) == 7
     s.resume()
     assert wait_for(lambda: s.state().t_s > t0 + 0.2)
 
@@ -93,7 +93,7 @@ def test_history_rows_and_csv(host):
     rows = s.history(0.5)
     assert rows.shape[1] == len(FIELDS)
     dt = np.diff(rows[:, 0])
-    assert np.allclose(dt, s.bike.dt_control)  # no row lost or doubled
+    assert np.allclose(dt, s.dt_control)  # no row lost or doubled
     text = s.telemetry.to_csv(rows)
     assert text.splitlines()[0] == ",".join(FIELDS)
 

@@ -1,0 +1,757 @@
+"""The real robot on a serial link as a Runner: the lab's Session drives it like a bike.
+
+``SerialRunner`` holds the link (connect, supervise, reconnect), the robot's mode, its
+parameter writes and its gains file; its ``session`` is the ``app.runtime.session.Session``
+every display and UI uses. While connected that session is attached to the registry
+under the id ``robot``, so ``/lab/?session=robot`` shows the real robot in the same 3D
+view, plots and panel.
+
+- **Tune mode** (the robot's boot mode): the robot runs its own controller; its TEL frames
+  drive the display. A change to a parameter the robot holds is a SET, shown as applied
+  only when its ACK arrives, with the value the robot echoed. A NAK or a final timeout
+  raises ``RobotWriteError`` (a ValueError: the panel reports it and snaps back) and
+  changes nothing. A parameter the robot does not hold is refused.
+- **Passthrough**: the robot streams raw counts (RAW, every loop); on each frame the
+  server's ``control.brain.Brain`` computes the bridge command and sends it back at once
+  (on the reader thread). The robot's watchdog stops the wheel if commands stop.
+  Estimator and controller settings then belong to the server's brain, so any estimator
+  or controller of the lab (DCM, LQR included) runs on the real bike.
+- **The link**: a supervisor thread sends a heartbeat every ``HEARTBEAT_S``; when the
+  robot stops answering (unplugged, the emulator gone) the status says so, and it tries
+  to connect again every ``RETRY_S`` until it is back, then restores the chosen mode.
+
+A real robot has no true lean: its rows carry NaN there, and the estimate (the robot's
+own in tune mode, the server brain's in passthrough) beside it; nor does it measure its
+current. Its only command is a parameter change: it cannot be pushed, reset, paused,
+stepped, slowed or given a calibration from here (``refusals`` says why, and the Session
+refuses those with that reason). Who may drive it is the web layer's rule.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import numpy as np
+
+from app.core.actions import (
+    Action,
+    Calibrate,
+    Pause,
+    Push,
+    Reset,
+    Resume,
+    SetCalibration,
+    SetParams,
+    Speed,
+    Step,
+)
+from app.core.params import LabParams, ParamError, apply_patch, fields, flatten, unflatten
+from app.core.row import NAN, Row
+from app.core.simbike import brain_config
+from app.robot import protocol as proto
+from app.robot.client import RobotClient, RobotError, RobotTimeout
+from app.robot.table import FIRMWARE_RATE_HZ, robot_fields
+from app.runtime.runner import RowSink
+from app.runtime.session import Session
+from app.runtime.status import Link, LinkInfo
+from control.brain import Brain
+from control.calibration import Calibration
+
+ROBOT_ID = "robot"
+MODES = ("tune", "pass", "stop")
+TEL_HZ = 50
+HEARTBEAT_S = 0.25
+RETRY_S = 1.0
+LAB_FIELDS = {f.name: f for f in fields()}
+ROBOT_FIELDS = {f.name: f for f in robot_fields()}
+HOST_SECTIONS = ("estimator.", "controller.")  # the server's brain in passthrough
+_URL_SOCKET = re.compile(r"^socket://([A-Za-z0-9.\-]+|\[[0-9A-Fa-f:]+\]):(\d{1,5})$")
+_URL_DEVICE = re.compile(r"^(/[A-Za-z0-9._\-/]+|COM\d{1,3})$")
+
+
+class RobotWriteError(ValueError):
+    """The robot refused a write (NAK) or never answered it; nothing changed."""
+
+    def __init__(self, name: str, reason: str, message: str, lo: str = "", hi: str = "",
+                 unit: str = "", value: str = "") -> None:
+        super().__init__(message)
+        self.name, self.reason = name, reason
+        self.lo, self.hi, self.unit, self.value = lo, hi, unit, value
+
+    def as_dict(self) -> dict[str, str]:
+        return {"field": self.name, "msg": str(self), "reason": self.reason, "lo": self.lo,
+                "hi": self.hi, "unit": self.unit, "value": self.value}
+
+
+class NotConnected(RuntimeError):
+    """No robot is connected."""
+
+
+class AlreadyConnected(RuntimeError):
+    """A robot is connected (or being reconnected): disconnect it first."""
+
+
+class LinkFailed(RuntimeError):
+    """The port could not be opened, or no robot answered on it."""
+
+
+def check_url(url: str) -> str:
+    """A device path (``/dev/ttyACM0``, ``COM3``) or ``socket://host:port``; else ValueError."""
+    url = url.strip() if isinstance(url, str) else ""
+    m = _URL_SOCKET.match(url)
+    if m:
+        if not 1 <= int(m.group(2)) <= 65535:
+            raise ValueError(f"{url!r}: the TCP port must be 1 to 65535")
+        return url
+    if _URL_DEVICE.match(url) and ".." not in url:
+        return url
+    raise ValueError(f"{url!r} is not a serial device path (e.g. /dev/ttyACM0) or a "
+                     "socket://host:port URL")
+
+
+def list_ports() -> list[dict[str, str]]:
+    """The serial ports this machine has (pyserial's list)."""
+    from serial.tools import list_ports as lp
+
+    return [{"device": p.device, "description": p.description or "", "hwid": p.hwid or ""}
+            for p in sorted(lp.comports(), key=lambda p: p.device)]
+
+
+def _value_for(name: str, text: str) -> Any:
+    """The robot's text as the schema's type."""
+    info = ROBOT_FIELDS.get(name)
+    if info is not None and info.kind == "choice":
+        return text
+    num = proto.parse_num(text)
+    if num is None:
+        return text
+    if info is not None and info.kind == "int":
+        return int(num)
+    return num
+
+
+def _wire(value: Any) -> str:
+    if isinstance(value, bool):
+        return "1" if value else "0"
+    if isinstance(value, int | float):
+        return proto.fmt_num(value)
+    return str(value)
+
+
+_REAL_TIME = "a real robot runs in real time: it cannot be paused"
+_SELF_CAL = "the robot calibrates itself (CAL over serial); nothing was changed"
+REFUSALS: Mapping[type[Action], str] = {
+    Push: "a real robot cannot be pushed from here: give it a nudge by hand",
+    Reset: "a real robot cannot be stood up from here: stand it up by hand "
+           "(or use the robot's mode: stop, then tune)",
+    Pause: _REAL_TIME, Resume: _REAL_TIME, Step: _REAL_TIME,
+    Speed: "a real robot runs in real time: its speed is 1×",
+    SetCalibration: _SELF_CAL, Calibrate: _SELF_CAL,
+}
+
+
+class SerialRunner:
+    """One real robot over a serial link; ``session`` shows and tunes it like a bike."""
+
+    kind = "serial"
+    capabilities: frozenset[type[Action]] = frozenset({SetParams})
+    refusals = REFUSALS
+
+    def __init__(self, registry=None, *, base_params: LabParams | None = None,
+                 timeout_s: float = 0.3, retries: int = 3, ready_timeout_s: float = 3.0) -> None:
+        self.registry = registry
+        self.id = ROBOT_ID
+        self.lock = threading.RLock()
+        self.base_params: LabParams = (base_params or getattr(registry, "base_params", None)
+                                       or LabParams())
+        self.params: LabParams = self.base_params  # the values in force (the robot's echo)
+        self.calibration = Calibration(source="robot")
+        self._sink: RowSink | None = None
+        self.timeout_s, self.retries, self.ready_timeout_s = timeout_s, retries, ready_timeout_s
+
+        self.client: RobotClient | None = None
+        self.url: str | None = None
+        self.mode = "tune"  # the mode the operator chose
+        self.link_state = "disconnected"  # disconnected | connecting | connected | lost
+        self.last_error = ""
+        self.link_losses = 0
+        self.reconnects = 0
+        self.events: deque[str] = deque(maxlen=50)  # the link's history, for the status
+        self._host: dict[str, Any] = {}  # passthrough: estimator/controller for our brain
+        self.brain: Brain | None = None
+        self._stop = threading.Event()
+        self._supervisor: threading.Thread | None = None
+        self._connect_lock = threading.Lock()
+        self._status_views: list[tuple[Any, Callable[[], None]]] = []
+        self._tel: proto.Telemetry | None = None
+        self._raw: proto.RawFrame | None = None
+        self._pass = _PassStats()
+        self.session = Session(self.base_params, session_id=ROBOT_ID, runner=self)
+        self.session.open_to_students = False
+
+    # ---- the Runner interface ------------------------------------------------------------
+    def start(self, sink: RowSink) -> Calibration:
+        self._sink = sink
+        with self.lock:
+            self._reset_display()
+        return self.calibration
+
+    def apply(self, command: Action) -> LabParams:
+        if not isinstance(command, SetParams):
+            raise TypeError(f"not a command the robot takes: {command!r}")
+        current = flatten(self.params.model_dump())
+        changed = {k: v for k, v in flatten(command.params.model_dump()).items()
+                   if current.get(k) != v}
+        return self._write(changed)
+
+    def tick(self, tick_s: float) -> int:
+        return 0  # the robot keeps its own time
+
+    def link(self) -> LinkInfo:
+        state = {"connected": Link.UP, "connecting": Link.CONNECTING, "lost": Link.LOST,
+                 "disconnected": Link.DOWN}[self.link_state]
+        who = "the server's brain" if self.mode == "pass" else "its own controller"
+        note = (f"real robot on {who}, {self.status_text()}" if state is Link.UP
+                else f"real robot, {self.status_text()}")
+        return LinkInfo(state, stopped=self.mode == "stop", note=note)
+
+    def close(self) -> None:
+        self.disconnect()
+
+    # ---- the link ----------------------------------------------------------------------
+    @property
+    def connected(self) -> bool:
+        return self.link_state == "connected" and self.client is not None
+
+    def status_text(self) -> str:
+        if self.link_state == "connected":
+            return f"connected ({self.mode}) to {self.url}"
+        if self.link_state == "connecting":
+            return f"connecting to {self.url}…"
+        if self.link_state == "lost":
+            why = f": {self.last_error}" if self.last_error else ""
+            return f"link lost, retrying… ({self.url}{why})"
+        return "not connected" + (f" (last error: {self.last_error})" if self.last_error else "")
+
+    def connect(self, url: str, mode: str = "tune") -> None:
+        """Open ``url``, wait for READY, read every value back; LinkFailed if it cannot."""
+        url = check_url(url)
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {', '.join(MODES)}")
+        with self._connect_lock:
+            if self.link_state != "disconnected":  # a second port would drop this one: refuse
+                raise AlreadyConnected(f"already {self.status_text()}: disconnect first")
+            self._shutdown(restore_tune=True)
+            self.url, self.mode = url, mode
+            with self.lock:
+                self._reset_display()
+            self.link_state = "connecting"
+            self._status_changed()
+            try:
+                client = self._open(url)
+                self._install(client)
+            except RobotError as exc:
+                self._drop_client()
+                self.link_state, self.last_error = "disconnected", str(exc)
+                self._status_changed()
+                raise LinkFailed(str(exc)) from None
+            self._stop.clear()
+            self._supervisor = threading.Thread(target=self._supervise, name="robot-link",
+                                                daemon=True)
+            self._supervisor.start()
+            if self.registry is not None:
+                self.registry.attach(self.session)
+
+    def disconnect(self) -> None:
+        """Close the link (a robot in passthrough goes back to its own controller)."""
+        with self._connect_lock:
+            self._shutdown(restore_tune=True)
+            if self.registry is not None:
+                self.registry.detach(self.id)
+            self.link_state = "disconnected"
+            self.last_error = ""
+            self._status_changed()
+
+    def _shutdown(self, restore_tune: bool) -> None:
+        self._stop.set()
+        if self._supervisor is not None and self._supervisor is not threading.current_thread():
+            self._supervisor.join(5)
+        self._supervisor = None
+        client, self.client = self.client, None
+        if client is not None:
+            client.on_raw = client.on_telemetry = None
+            if restore_tune and self.link_state == "connected":
+                try:
+                    if self.mode == "pass":
+                        client.mode("tune")
+                    client.telemetry_rate(0)
+                except RobotError:
+                    pass
+            client.close()
+
+    def _open(self, url: str) -> RobotClient:
+        client = RobotClient(url, timeout_s=self.timeout_s, retries=self.retries,
+                             ready_timeout_s=self.ready_timeout_s)
+        try:
+            client.connect()
+        except RobotError:
+            client.close()
+            raise
+        return client
+
+    def _drop_client(self) -> None:
+        client, self.client = self.client, None
+        if client is not None:
+            client.on_raw = client.on_telemetry = None
+            client.close()
+
+    def _install(self, client: RobotClient, reconnect: bool = False) -> None:
+        """A fresh connection: its values, the chosen mode, the display callbacks."""
+        self.client = client
+        with self.lock:  # robot time goes on across a reconnection
+            self._tel = self._raw = None
+            self._last_cycle = None
+        self._enter_mode(self.mode)
+        with self.lock:
+            self._sync_params()
+        if reconnect:
+            self.reconnects += 1
+        self.link_state, self.last_error = "connected", ""
+        self._log(self.status_text())
+        self._status_changed()
+
+    def _supervise(self) -> None:
+        while not self._stop.wait(HEARTBEAT_S if self.link_state == "connected" else RETRY_S):
+            client = self.client
+            if self.link_state == "connected" and client is not None:
+                try:
+                    client.heartbeat()
+                    if client.reset_detected.is_set():  # it rebooted: RAM values are back
+                        client.reset_detected.clear()
+                        client.reload()
+                        self._enter_mode(self.mode)
+                        with self.lock:
+                            self._sync_params()
+                        self._status_changed()
+                except RobotError as exc:
+                    self._lost(str(exc))
+                continue
+            try:  # lost: try again
+                client = self._open(self.url or "")
+            except RobotError as exc:
+                self.last_error = str(exc)
+                self._status_changed()
+                continue
+            if self._stop.is_set():
+                client.close()
+                return
+            try:
+                self._install(client, reconnect=True)
+            except RobotError as exc:
+                self._drop_client()
+                self.last_error = str(exc)
+                self._status_changed()
+                continue
+        self._refresh_views()
+
+    def _lost(self, reason: str) -> None:
+        self._drop_client()
+        self.link_state, self.last_error = "lost", reason
+        self.link_losses += 1
+        self._log(f"link lost: {reason}")
+        self._status_changed()
+
+    def _enter_mode(self, mode: str) -> None:
+        client = self.client
+        if client is None:
+            raise NotConnected("no robot is connected")
+        if mode == "pass":
+            cal = client.calibrate("SHOW")  # ('SHOW', sx, sy, sz, bx, by, bz, gx, gy, gz)
+            n = [float(x) for x in cal[1:10]]
+            accel = (tuple(n[0:3]), tuple(n[3:6]))
+            if client.values.get("estimator.accel_calibration", None) is not None and \
+                    client.values["estimator.accel_calibration"].text == "nominal":
+                accel = (Calibration().accel_sensitivity, Calibration().accel_bias)
+            with self.lock:
+                self.calibration = Calibration(accel[0], accel[1], tuple(n[6:9]), source="robot")
+                if self._sink is not None:
+                    self._sink.adopt(calibration=self.calibration)
+                self._host = {}
+                self._sync_params()
+                self.brain = Brain(brain_config(self.params, self.calibration))
+                self._pass = _PassStats()
+            client.on_telemetry = None
+            client.on_raw = self._on_raw
+            client.telemetry_rate(0)
+            client.mode("pass")
+        else:
+            client.on_raw = None
+            client.on_telemetry = self._on_telemetry
+            if mode == "stop":
+                client.stop()
+            else:
+                client.mode("tune")
+            client.telemetry_rate(TEL_HZ)
+            with self.lock:
+                self._host = {}
+                self.brain = None
+                self._sync_params()
+
+    def set_mode(self, mode: str) -> str:
+        """tune: the robot's own controller; pass: the server's brain; stop: the wheel stops."""
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {', '.join(MODES)}")
+        if not self.connected:
+            raise NotConnected("no robot is connected")
+        old = self.mode
+        self.mode = mode
+        try:
+            self._enter_mode(mode)
+        except RobotError:
+            self.mode = old
+            try:
+                self._enter_mode(old)
+            except RobotError:
+                pass
+            raise
+        self._status_changed()
+        return mode
+
+    # ---- frames from the robot (reader thread) -------------------------------------------
+    def _reset_display(self) -> None:
+        self._tel = None
+        self._raw = None
+        self._t_s = 0.0
+        self._last_cycle: int | None = None
+        self._wheel_angle = 0.0
+        self._pass = _PassStats()
+        if self._sink is not None:
+            self._sink.restart(FIRMWARE_RATE_HZ)
+            self._sink.put(Row(  # nothing heard yet
+                t_s=0.0, lean_deg=NAN, lean_est_deg=0.0, gravity_lean_deg=NAN,
+                lean_rate_deg_s=0.0, wheel_speed_rad_s=0.0, wheel_speed_est_rad_s=0.0,
+                wheel_angle_rad=0.0, pwm_duty=0, in1=0, in2=0, motor_current_a=NAN,
+                motor_torque_nm=0.0, torque_demand_nm=0.0, current_limited=0,
+                push_force_n=NAN, armed=0, fallen=0, watchdog=0).values())
+
+    def _advance(self, cycle: int) -> float:
+        """Robot time from its loop counter (it wraps at 65536)."""
+        dt = 1.0 / FIRMWARE_RATE_HZ
+        if self._last_cycle is not None:
+            dt = ((cycle - self._last_cycle) & 0xFFFF) / FIRMWARE_RATE_HZ or dt
+            dt = min(dt, 0.1)
+        self._last_cycle = cycle
+        self._t_s += dt
+        return dt
+
+    def _on_telemetry(self, tel: proto.Telemetry) -> None:
+        with self.lock:
+            dt = self._advance(tel.cycle)
+            self._tel = tel
+            self._wheel_angle += tel.wheel_speed_rad_s * dt
+            row = Row(
+                t_s=self._t_s, lean_deg=NAN, lean_est_deg=tel.lean_deg, gravity_lean_deg=NAN,
+                lean_rate_deg_s=tel.lean_rate_dps, wheel_speed_rad_s=tel.wheel_speed_rad_s,
+                wheel_speed_est_rad_s=tel.wheel_speed_rad_s, wheel_angle_rad=self._wheel_angle,
+                pwm_duty=tel.pwm, in1=tel.in1, in2=tel.in2, motor_current_a=NAN,
+                motor_torque_nm=tel.torque_nm, torque_demand_nm=tel.torque_nm,
+                current_limited=0, push_force_n=NAN, armed=int(tel.armed), fallen=0,
+                watchdog=0)
+        if self._sink is not None:
+            self._sink.put(row.values())
+
+    def _on_raw(self, raw: proto.RawFrame) -> None:
+        """Passthrough: raw counts in, the server brain's command straight back out."""
+        t0 = time.perf_counter()
+        client = self.client
+        with self.lock:
+            brain = self.brain
+            self._pass.raw += 1
+            if brain is None:
+                return
+            dt = self._advance(raw.cycle)
+            cmd = brain.update(raw, 1.0 / FIRMWARE_RATE_HZ if dt > 0.05 else dt)
+        if client is not None:
+            try:
+                client.command(cmd.in1, cmd.in2, cmd.pwm)
+            except RobotError:
+                return
+        t1 = time.perf_counter()
+        with self.lock:
+            st = self._pass
+            st.commands += 1
+            st.cycle_s.append(t1 - t0)
+            tripped = bool(raw.flags & 2)
+            if tripped and not st.tripped:
+                st.watchdog_trips += 1
+            st.tripped = tripped
+            self._raw = raw
+            self._wheel_angle += brain.wheel_speed_rad_s * dt
+            row = Row(
+                t_s=self._t_s, lean_deg=NAN, lean_est_deg=math.degrees(brain.lean_rad),
+                gravity_lean_deg=math.degrees(brain.gravity_lean_rad),
+                lean_rate_deg_s=math.degrees(brain.lean_rate_rad_s),
+                wheel_speed_rad_s=brain.wheel_speed_rad_s,
+                wheel_speed_est_rad_s=brain.wheel_speed_rad_s, wheel_angle_rad=self._wheel_angle,
+                pwm_duty=raw.pwm, in1=raw.in1, in2=raw.in2, motor_current_a=NAN,
+                motor_torque_nm=brain.torque_demand_nm, torque_demand_nm=brain.torque_demand_nm,
+                current_limited=0, push_force_n=NAN,
+                armed=int(bool(raw.flags & 1) and not raw.flags & 2), fallen=0,
+                watchdog=int(bool(raw.flags & 2)))
+        if self._sink is not None:
+            self._sink.put(row.values())
+
+    # ---- parameters ----------------------------------------------------------------------
+    def _sync_params(self) -> None:
+        """``params``: the lab's defaults, the robot's echoed values, our brain's settings."""
+        client = self.client
+        flat = {}
+        if client is not None:
+            flat = {n: _value_for(n, pv.text) for n, pv in client.values.items()
+                    if n in LAB_FIELDS}
+        if self.mode == "pass":
+            flat.update(self._host)
+        try:
+            new = apply_patch(self.base_params, unflatten(flat))
+        except ParamError:  # one value the lab would refuse: lay them over one by one
+            new = self.base_params
+            for n, v in flat.items():
+                try:
+                    new = apply_patch(new, unflatten({n: v}))
+                except ParamError:
+                    pass
+        self.params = new
+        if self.brain is not None:
+            self.brain.configure(brain_config(self.params, self.calibration))
+        if self._sink is not None:
+            self._sink.adopt(params=new)
+
+    def robot_values(self) -> dict[str, dict[str, str]]:
+        client = self.client
+        if client is None:
+            return {}
+        return {n: {"value": pv.text, "lo": pv.lo, "hi": pv.hi, "unit": pv.unit}
+                for n, pv in client.values.items()}
+
+    def set(self, name: str, value: Any) -> str:
+        """Write one robot value; returns the value it echoed, or raises RobotWriteError."""
+        client = self.client
+        if client is None or not self.connected:
+            raise NotConnected("no robot is connected")
+        if name not in ROBOT_FIELDS:
+            raise RobotWriteError(name, "unknown", f"{name} is not a parameter the robot holds")
+        if isinstance(value, float) and not math.isfinite(value):
+            raise RobotWriteError(name, "value", f"{name}: the value must be a finite number")
+        try:
+            result = client.set(name, value)
+        except RobotTimeout:
+            raise RobotWriteError(name, "timeout", f"{name}: the robot did not answer; "
+                                  "nothing is shown as applied") from None
+        except RobotError as exc:
+            raise RobotWriteError(name, "link", f"{name}: {exc}") from None
+        with self.lock:
+            self._sync_params()
+        if not result.ok:
+            bounds = f"{result.lo} to {result.hi} {result.unit}".strip() if result.lo else ""
+            if result.reason == "choice":
+                bounds = "the firmware runs " + result.unit.replace("|", ", ")
+            why = {"range": "out of range", "conflict": "conflicts with another value",
+                   "choice": "not a choice the firmware implements",
+                   "value": "not a valid value"}.get(result.reason, result.reason)
+            msg = f"the robot refused {name} = {_wire(value)}: {why}"
+            if bounds:
+                msg += f" ({bounds})"
+            if result.value:
+                msg += f"; in force: {result.value}"
+            raise RobotWriteError(name, result.reason, msg, result.lo, result.hi, result.unit,
+                                  result.value)
+        return result.value
+
+    def update_params(self, patch: dict[str, Any]) -> LabParams:
+        """A parameter change (the schema's bounds first), through the lab's Session."""
+        return self.session.update_params(patch)
+
+    def _write(self, flat: dict[str, Any]) -> LabParams:
+        """Robot writes (ACKed), or our brain's settings; the parameters then in force."""
+        if not self.connected:
+            raise NotConnected("no robot is connected: connect it first")
+        host = {n: v for n, v in flat.items()
+                if self.mode == "pass" and n.startswith(HOST_SECTIONS)}
+        robot = {n: v for n, v in flat.items() if n not in host}
+        foreign = sorted(n for n in robot if n not in ROBOT_FIELDS)
+        if foreign:
+            where = ("in tune mode the robot runs its own controller; switch to passthrough "
+                     "to run the lab's estimators and controllers on it"
+                     if any(n.startswith(HOST_SECTIONS) for n in foreign)
+                     else "it only exists in the simulation")
+            raise ValueError(f"the robot does not hold {', '.join(foreign)} ({where})")
+        for name, value in robot.items():
+            self.set(name, value)
+        if host:
+            with self.lock:
+                trial = dict(self._host, **host)
+                apply_patch(self.params, unflatten(trial))
+                self._host = trial
+                self._sync_params()
+        return self.params
+
+    def save(self) -> None:
+        """Write the robot's RAM values (and calibration) to its EEPROM."""
+        if self.client is None or not self.connected:
+            raise NotConnected("no robot is connected")
+        self.client.save()
+
+    # ---- gains as a text file ------------------------------------------------------------
+    def export_gains(self) -> str:
+        client = self.client
+        if client is None:
+            raise NotConnected("no robot is connected")
+        ready = client.ready
+        lines = ["# Bike Lab robot parameters: NAME = VALUE (restore with POST /api/robot/gains)",
+                 f"# firmware {ready.firmware if ready else '?'}, "
+                 f"schema {ready.schema if ready else '?'}"]
+        for f in robot_fields():
+            pv = client.values.get(f.name)
+            if pv is None:
+                continue
+            rng = f"{pv.lo} to {pv.hi}" if f.kind != "choice" else pv.unit.replace("|", ", ")
+            unit = "" if f.kind == "choice" or pv.unit == "-" else f" {pv.unit}"
+            lines.append(f"{f.name} = {pv.text}  # {rng}{unit}")
+        return "\n".join(lines) + "\n"
+
+    def restore_gains(self, text: str) -> dict[str, str]:
+        """Write every value of an exported file: refused whole if any line is bad."""
+        client = self.client
+        if client is None or not self.connected:
+            raise NotConnected("no robot is connected")
+        wanted = parse_gains(text, client.values)
+        todo = {n: v for n, v in wanted.items() if client.values[n].text != v}
+        written: dict[str, str] = {}
+        last: RobotWriteError | None = None
+        for _ in range(2):  # a conflict (re-arm vs cut-off) resolves on the second pass
+            left = {}
+            for name, value in todo.items():
+                try:
+                    written[name] = self.set(name, _value_for(name, value))
+                except RobotWriteError as exc:
+                    if exc.reason != "conflict":
+                        raise
+                    left[name], last = value, exc
+            todo = left
+            if not todo:
+                return written
+        assert last is not None
+        raise last
+
+    def passthrough_stats(self) -> dict[str, float]:
+        with self.lock:
+            st = self._pass
+            cyc = np.array(st.cycle_s) * 1000 if st.cycle_s else np.zeros(1)
+            return {"raw_frames": st.raw, "commands": st.commands,
+                    "watchdog_trips": st.watchdog_trips,
+                    "cycle_ms_median": float(np.median(cyc)),
+                    "cycle_ms_p99": float(np.percentile(cyc, 99))}
+
+    def status(self) -> dict[str, Any]:
+        client = self.client
+        ready = client.ready if client is not None else None
+        st = self.session.state()
+        return {
+            "connected": self.connected, "link": self.link_state, "status": self.status_text(),
+            "url": self.url, "mode": self.mode, "last_error": self.last_error,
+            "link_losses": self.link_losses, "reconnects": self.reconnects,
+            "events": list(self.events)[-10:],
+            "firmware": ready.firmware if ready else None,
+            "schema": ready.schema if ready else None,
+            "schema_matches": client.schema_matches if client is not None else None,
+            "boot_id": client.boot_id if client is not None else None,
+            "values": self.robot_values(),
+            "client": dict(client.stats.__dict__) if client is not None else {},
+            "passthrough": self.passthrough_stats(),
+            "state": {"t_s": st.t_s, "lean_est_deg": st.lean_est_deg,
+                      "wheel_speed_rad_s": st.wheel_speed_rad_s, "pwm_duty": st.pwm_duty,
+                      "armed": st.armed, "status": st.status},
+            "lab_url": f"/lab/?session={self.id}",
+        }
+
+    # ---- listeners and the panel's status lines -------------------------------------------
+    def _log(self, text: str) -> None:
+        self.events.append(f"{time.strftime('%H:%M:%S')} {text}")
+
+    def watch_status(self, client: Any, update: Callable[[], None]) -> None:
+        """Call ``update`` when the link changes, while ``client`` (a viser client) is here."""
+        self._status_views.append((client, update))
+
+    def _status_changed(self) -> None:
+        self._refresh_views()
+        if self._sink is not None:
+            self._sink.adopt()
+
+    def _refresh_views(self) -> None:
+        keep = []
+        for client, update in list(self._status_views):
+            server = getattr(client, "_viser_server", None)
+            if server is not None and client.client_id not in server.get_clients():
+                continue
+            try:
+                update()
+                keep.append((client, update))
+            except Exception:
+                pass
+        self._status_views = keep
+
+
+class _PassStats:
+    def __init__(self) -> None:
+        self.raw = 0
+        self.commands = 0
+        self.watchdog_trips = 0
+        self.tripped = False
+        self.cycle_s: deque[float] = deque(maxlen=4000)
+
+
+def parse_gains(text: str, values: dict) -> dict[str, str]:
+    """``NAME = VALUE`` lines (``#`` comments) checked against the robot's bounds."""
+    if not isinstance(text, str) or len(text) > 20000:
+        raise ValueError("the gains file must be text of at most 20000 characters")
+    out: dict[str, str] = {}
+    errors = []
+    for i, line in enumerate(text.splitlines(), 1):
+        body = line.split("#", 1)[0].strip()
+        if not body:
+            continue
+        name, sep, value = (s.strip() for s in body.partition("="))
+        if not sep or not name or not value or " " in value:
+            errors.append(f"line {i}: expected NAME = VALUE")
+            continue
+        pv = values.get(name)
+        if pv is None:
+            errors.append(f"line {i}: {name} is not a parameter the robot holds")
+            continue
+        if ROBOT_FIELDS[name].kind == "choice":
+            if value not in pv.unit.split("|"):
+                errors.append(f"line {i}: {name} must be one of {pv.unit.replace('|', ', ')}")
+                continue
+        else:
+            num, lo, hi = proto.parse_num(value), proto.parse_num(pv.lo), proto.parse_num(pv.hi)
+            if num is None:
+                errors.append(f"line {i}: {name}: {value!r} is not a number")
+                continue
+            if lo is not None and hi is not None and not lo <= num <= hi:
+                errors.append(f"line {i}: {name} = {value} is outside {pv.lo} to {pv.hi}")
+                continue
+            if ROBOT_FIELDS[name].kind == "int" and num != int(num):
+                errors.append(f"line {i}: {name} must be a whole number")
+                continue
+        out[name] = value
+    if errors:
+        raise ValueError("nothing was written: " + "; ".join(errors))
+    if not out:
+        raise ValueError("nothing was written: the file holds no NAME = VALUE line")
+    return out

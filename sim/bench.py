@@ -1,0 +1,33 @@
+"""The reaction wheel on the bench: the frame held still, the wheel spun by its motor.
+
+``spin_up`` integrates I_w·ω̇ = τ(ω) for a ``MotorModel`` whose pins are already set.
+With the frame fixed, ω is both the wheel's speed and its speed relative to the frame,
+so the motor's net torque (drive, back-EMF, friction: sim/motor.py) is all there is.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from sim.motor import MotorModel
+
+
+def spin_up(model: MotorModel, inertia_kgm2: float, duration_s: float, dt_s: float = 1e-4,
+            points: int = 200) -> tuple[np.ndarray, np.ndarray]:
+    """(t, ω) from rest over ``duration_s``, about ``points`` samples of them (rad/s).
+
+    The midpoint rule is second order, so dt = 0.1 ms is far below a plot's resolution.
+    """
+    if not inertia_kgm2 > 0.0:
+        raise ValueError("the wheel's inertia must be positive")
+    steps = max(1, round(duration_s / dt_s))
+    every = max(1, steps // points)
+    t_out, w_out = [0.0], [0.0]
+    omega = 0.0
+    for k in range(1, steps + 1):
+        half = omega + 0.5 * dt_s * model.net_torque(omega) / inertia_kgm2
+        omega += dt_s * model.net_torque(half) / inertia_kgm2
+        if k % every == 0 or k == steps:
+            t_out.append(k * dt_s)
+            w_out.append(omega)
+    return np.array(t_out), np.array(w_out)
