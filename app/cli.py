@@ -115,7 +115,7 @@ def build_parser() -> argparse.ArgumentParser:
         add_fakebot_parser(sub)
     from app.cli_sweep import add_sweep_parser
 
-    add_sweep_parser(sub)
+    add_sweep_parser(sub, UsageError, _finite, _push, _params)
     return ap
 
 

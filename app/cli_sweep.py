@@ -17,16 +17,27 @@ import argparse
 import json
 import math
 import time
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from app.core.params import LabParams
 from app.core.sweep import METRICS, SENSORS, Axis, SweepError, flat_value, render_png, sweep, write_csv
 
 
-def add_sweep_parser(sub) -> None:
-    """Add the ``sweep`` subcommand to the ``bikelab`` parser."""
-    from app.cli import _finite, _push
+class _Cli:
+    """What the ``bikelab`` module lends this subcommand: its one-line error and helpers
+    (passed in, so ``python -m app.cli`` and the ``bikelab`` script behave alike)."""
 
+    usage_error: type[Exception] = ValueError
+    params: Callable[[Sequence[str]], LabParams] | None = None
+
+
+def add_sweep_parser(sub, usage_error: type[Exception], finite, push, params) -> None:
+    """Add the ``sweep`` subcommand to the ``bikelab`` parser."""
+    _Cli.usage_error = usage_error
+    _Cli.params = params
+    _finite, _push = finite, push
     s = sub.add_parser("sweep", help="map a metric over one or two parameters (batch simulator)")
     s.add_argument("--x", required=True, metavar="NAME=LO:HI:N",
                    help="the first swept parameter, e.g. controller.kp_nm_rad=0:6:60")
@@ -51,20 +62,17 @@ def add_sweep_parser(sub) -> None:
 
 
 def _writable(path: str | None) -> None:
-    from app.cli import UsageError
-
     if path is None:
         return
     try:
         with open(path, "ab"):
             pass
     except OSError as exc:
-        raise UsageError(f"bikelab sweep: cannot write {path}: {exc.strerror}") from None
+        raise _Cli.usage_error(f"bikelab sweep: cannot write {path}: {exc.strerror}") from None
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from app.cli import UsageError, _params
-
+    UsageError, _params = _Cli.usage_error, _Cli.params
     try:
         x = Axis.parse(args.x)
         y = Axis.parse(args.y) if args.y else None

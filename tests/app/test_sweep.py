@@ -1,0 +1,156 @@
+"""Sweeps on the batch simulator: held against ``bikelab simulate``'s scalar path, the
+poles and the minimum gain, and ``bikelab sweep``'s output and bad input."""
+
+from __future__ import annotations
+
+import csv
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from app.core.params import LabParams, with_assignments
+from app.core.simbike import SimBike, run
+from app.core.sweep import (
+    Axis,
+    SweepError,
+    closed_loop_poles,
+    grid_params,
+    max_push,
+    min_kp,
+    root_locus,
+    run_batch,
+    sweep,
+)
+
+PUSH = [(1.0, 0.03)]
+
+
+def scalar(p: LabParams, seed: int = 0, duration_s: float = 5.0, pushes=PUSH):
+    s = run(SimBike(p, seed, 3.0), duration_s, pushes)
+    return (not s.fell), (s.fall_time_s if s.fell else math.nan)
+
+
+def test_batch_verdict_and_fall_times_agree_with_simulate_on_a_gain_grid():
+    """5 × 5 (Kp, Kd), 3° start, a push at 1 s: stands/falls as ``bikelab simulate`` says
+    on at least 24 of 25 cells; where both fall, and the scalar run itself gives the same
+    fall time (within 1%) for two noise seeds, the fall times agree within 2%."""
+    x = Axis.parse("controller.kp_nm_rad=0:6:5")
+    y = Axis.parse("controller.kd_nm_s_rad=0:0.6:5")
+    ps = grid_params(LabParams(), x, y)
+    ideal = run_batch(ps, 5.0, 3.0, PUSH)
+    noisy = run_batch(ps, 5.0, 3.0, PUSH, sensors="noisy")
+    runs = [(scalar(p, 0), scalar(p, 1)) for p in ps]
+    stands = np.array([r[0][0] for r in runs])
+    agree = np.mean(stands == (ideal["survived"] > 0))
+    assert agree >= 24 / 25, agree
+    assert 0 < stands.sum() < len(ps)  # the grid has both verdicts
+    t0 = np.array([r[0][1] for r in runs])
+    t1 = np.array([r[1][1] for r in runs])
+    robust = np.isfinite(t0) & np.isfinite(t1) & (np.abs(t1 - t0) <= 0.01 * t0)
+    robust &= np.isfinite(noisy["fall_time_s"])
+    assert robust.sum() >= 2
+    rel = np.abs(noisy["fall_time_s"][robust] - t0[robust]) / t0[robust]
+    assert rel.max() <= 0.02, rel
+
+
+def test_metrics_are_nan_where_undefined_and_finite_elsewhere():
+    ps = [with_assignments(LabParams(), [f"controller.kind={k}"]) for k in ("pid_wheel", "off")]
+    m = run_batch(ps, 2.0, 3.0)
+    assert m["survived"].tolist() == [1.0, 0.0]
+    assert math.isnan(m["fall_time_s"][0]) and 0.2 < m["fall_time_s"][1] < 0.5
+    assert math.isfinite(m["settle_time_s"][0]) and math.isnan(m["settle_time_s"][1])
+    assert m["final_lean_deg"][1] == pytest.approx(LabParams().bike.fall_lean_deg)
+    for name in ("peak_lean_deg", "peak_wheel_speed_rad_s", "peak_wheel_fraction", "rms_lean_deg"):
+        assert np.all(np.isfinite(m[name]))
+    assert 0 < m["peak_wheel_fraction"][0] < 1
+
+
+def test_largest_push_bisection_brackets_the_scalar_runs():
+    p = LabParams()
+    j = float(max_push([p], 1.0, 3.0, 0.0, iterations=8)[0])
+    assert 0.01 < j < 0.5
+    assert scalar(p, 0, 3.0, [(1.0, 0.93 * j)])[0]
+    assert not scalar(p, 0, 3.0, [(1.0, 1.07 * j)])[0]
+    off = with_assignments(p, ["controller.kind=off"])
+    assert math.isnan(max_push([off], 1.0, 3.0, 1.0, iterations=2)[0])
+
+
+def test_minimum_lean_gain_holds_for_the_controller_in_force():
+    p = LabParams()
+    mgl = p.bike.gravity_moment_nm
+    wheel = min_kp(p)
+    assert 0.68 <= wheel <= 0.71  # pid_wheel with its Kd and Kw: above m·g·l
+    assert min_kp(with_assignments(p, ["controller.kind=pid"])) == pytest.approx(mgl, rel=0.01)
+    assert math.isnan(min_kp(with_assignments(p, ["controller.kind=seed"])))
+    # Just above the bound every pole is inside the unit circle, just below one is not.
+    assert np.max(np.abs(closed_loop_poles(p, wheel * 1.01))) < 1.0
+    assert np.max(np.abs(closed_loop_poles(p, wheel * 0.99))) > 1.0
+    kps, poles = root_locus(p, 10.0, 50)
+    assert poles.shape == (50, 7) and kps[0] == 0.0 and kps[-1] == 10.0
+
+
+def test_sweep_shapes_and_one_dimensional_sweeps():
+    p = LabParams()
+    r = sweep(p, Axis.parse("controller.kp_nm_rad=0:4:6"), Axis.parse("bike.ballast_mass_kg=0:0.5:3"),
+              duration_s=1.0, metrics=["survived"])
+    assert r.metrics["survived"].shape == (3, 6)
+    one = sweep(p, Axis.parse("controller.kp_nm_rad=0:4:7"), duration_s=1.0)
+    assert one.metrics["survived"].shape == (7,)
+    assert one.metrics["survived"][0] == 0 and one.metrics["survived"][-1] == 1
+
+
+@pytest.mark.parametrize("text, message", [
+    ("controller.kp_nm_rad", "expected NAME=LO:HI:N"),
+    ("controller.nope=0:1:5", "unknown parameter"),
+    ("controller.kind=0:1:5", "cannot be swept"),
+    ("controller.kp_nm_rad=0:6", "is not LO:HI:N"),
+    ("controller.kp_nm_rad=a:6:5", "with numbers"),
+    ("controller.kp_nm_rad=0:6:1", "N must be from 2"),
+    ("controller.kp_nm_rad=3:1:5", "HI must be above LO"),
+    ("controller.kp_nm_rad=0:60:5", "outside the allowed"),
+    ("controller.kp_nm_rad=nan:6:5", "finite"),
+])
+def test_bad_axes_are_refused_in_one_line(text, message):
+    with pytest.raises(SweepError, match=message):
+        Axis.parse(text)
+
+
+def bikelab(*args: str, cwd=None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "app.cli", *args], capture_output=True,
+                          text=True, timeout=120, cwd=cwd)
+
+
+def test_cli_writes_csv_and_png(tmp_path):
+    out_csv, out_png = tmp_path / "map.csv", tmp_path / "map.png"
+    r = bikelab("sweep", "--x", "controller.kp_nm_rad=0:6:8", "--y", "controller.kd_nm_s_rad=0:0.6:6",
+                "--push", "1:0.03", "--duration", "2", "--csv", str(out_csv), "--png", str(out_png))
+    assert r.returncode == 0, r.stderr
+    assert '"cells": 48' in r.stdout
+    rows = list(csv.reader(out_csv.open()))
+    assert rows[0][:3] == ["controller.kp_nm_rad", "controller.kd_nm_s_rad", "survived"]
+    assert len(rows) == 49
+    assert {row[2] for row in rows[1:]} == {"0", "1"}
+    assert out_png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--x", "controller.kp_nm_rad=0:6"], "LO:HI:N"),
+    (["--x", "controller.zzz=0:6:5"], "unknown parameter"),
+    (["--x", "controller.kp_nm_rad=0:99:5"], "outside the allowed"),
+    (["--x", "controller.kp_nm_rad=0:6:5", "--y", "controller.kp_nm_rad=0:6:5"], "both sweep"),
+    (["--x", "controller.kp_nm_rad=0:6:5", "--metric", "speed"], "invalid choice"),
+    (["--x", "controller.kp_nm_rad=0:6:5", "--set", "bike.frame_mass_kg=-1"], "frame_mass_kg"),
+    (["--x", "controller.kp_nm_rad=0:6:5", "--push", "9:0.1", "--duration", "2"], "after the end"),
+    (["--x", "controller.kp_nm_rad=0:6:5", "--csv", "/nonexistent/dir/x.csv"], "cannot write"),
+    (["--x", "controller.kp_nm_rad=0:6:5", "--duration", "nan"], "finite"),
+    (["--x", "physics.rate_hz=1000:1500:3"], "whole multiple"),
+])
+def test_cli_bad_input_is_one_line_and_exit_2(args, message):
+    r = bikelab("sweep", *args)
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    assert message in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    assert r.stdout == ""
