@@ -18,7 +18,7 @@ if TYPE_CHECKING:
     import uvicorn
 
     from app.core.params import LabParams
-    from app.web.main import Lab
+    from app.web.lifecycle import Lab
 
 
 def wait_for(cond: Callable[[], Any], timeout_s: float = 5.0, what: str = "the condition",
@@ -59,7 +59,8 @@ def start_live_server(params: LabParams | None = None, **settings) -> LiveServer
     import httpx
     import uvicorn
 
-    from app.web.main import Lab, create_app, free_port
+    from app.web.lifecycle import Lab, free_port
+    from app.web.main import create_app
     from app.web.settings import Settings
 
     lab = Lab(params, settings=Settings(**settings))

@@ -13,24 +13,18 @@ import time
 
 import httpx
 import pytest
+from labclient import browser, open_socket, student
 
 from app.web.settings import Settings, SettingsError
 
-TOKEN = "teacher-token-0123456789"
+TOKEN = "Qm7-vRt2xKp9_wLs4ZbN8hYc"
 
 
 @pytest.fixture(scope="module")
 def classroom(server_factory):
+    # Every test student comes from 127.0.0.1: lift the per-address cap here.
     return server_factory(mode="per_student", token=TOKEN, trust_loopback=False,
-                          max_sessions=30)
-
-
-def student(srv) -> httpx.Client:
-    """A browser of its own: it opens the lab page, which gives it a bike and a cookie."""
-    c = httpx.Client(base_url=srv.url, timeout=10)
-    r = c.get("/lab/")
-    assert r.status_code == 200
-    return c
+                          max_sessions=30, max_bikes_per_client=30)
 
 
 def teacher(srv) -> httpx.Client:
@@ -75,21 +69,28 @@ def test_teacher_routes_need_the_token(classroom):
         assert any(r["session_id"] == "main" for r in rows)
 
 
-def test_teacher_login_cookie_makes_a_browser_the_operator(classroom):
+def test_teacher_login_cookie_makes_a_browser_the_teacher(classroom):
     with httpx.Client(base_url=classroom.url, timeout=10) as c:
         assert c.post("/api/teacher/login", json={"token": TOKEN}).status_code == 204
+        assert TOKEN not in str(c.cookies.get("bikelab_teacher"))
         assert c.get("/api/teacher/sessions").status_code == 200
 
 
-def test_an_api_caller_gets_a_bike_with_its_first_change(classroom):
-    with httpx.Client(base_url=classroom.url, timeout=10) as c:
-        assert c.get("/api/state").json()["session_id"] == "main"
-        n = len(classroom.lab.registry)
-        assert c.post("/api/push", json={"impulse_ns": 0.01}).status_code == 200
-        mine = c.get("/api/state").json()["session_id"]
-        assert mine != "main" and len(classroom.lab.registry) == n + 1
-        c.post("/api/push", json={"impulse_ns": 0.01})
-        assert c.get("/api/state").json()["session_id"] == mine
+def test_an_api_caller_with_a_seat_gets_a_bike_with_its_first_change(classroom):
+    n = len(classroom.lab.registry)
+    with httpx.Client(base_url=classroom.url, timeout=10) as anon:  # no seat: the shared bike
+        assert anon.post("/api/push", json={"impulse_ns": 0.01}).status_code == 200
+        assert anon.get("/api/state").json()["session_id"] == "main"
+        assert len(classroom.lab.registry) == n
+    c = browser(classroom)  # the lab page gave it a seat, not yet a bike
+    assert c.get("/api/state").json()["session_id"] == "main"
+    assert len(classroom.lab.registry) == n
+    assert c.post("/api/push", json={"impulse_ns": 0.01}).status_code == 200
+    mine = c.get("/api/state").json()["session_id"]
+    assert mine != "main" and len(classroom.lab.registry) == n + 1
+    c.post("/api/push", json={"impulse_ns": 0.01})
+    assert c.get("/api/state").json()["session_id"] == mine
+    c.close()
 
 
 def test_reading_state_stays_open(classroom):
@@ -160,7 +161,7 @@ def test_cross_origin_changes_are_refused(classroom):
 
 def test_new_sessions_past_the_cap_are_refused_with_a_clear_message(server_factory):
     srv = server_factory(mode="per_student", token=TOKEN, trust_loopback=False,
-                         max_sessions=2)  # main + one student
+                         max_sessions=1)  # one student (the shared bike is not counted)
     first = student(srv)
     late = httpx.Client(base_url=srv.url, timeout=10)
     r = late.get("/lab/")
@@ -183,11 +184,15 @@ def test_idle_sessions_are_reaped_but_connected_ones_kept(classroom):
     assert sid in registry.reap(now=time.monotonic() + 10 * registry.idle_s)
     assert registry.get(sid) is None
     # The browser comes back after its bike was reaped: it gets a fresh one.
-    assert a.get("/api/state").json()["session_id"] != sid
+    assert a.get("/api/state").json()["session_id"] == "main"
+    assert a.get("/lab/").status_code == 200
+    open_socket(classroom, "/lab", a).close()
+    fresh = a.get("/api/state").json()["session_id"]
+    assert fresh not in (sid, "main")
     a.close()
 
 
-@pytest.mark.parametrize("token", ["", "changeme", "short"])
+@pytest.mark.parametrize("token", ["", "changeme", "short", "password1234", "aaaaaaaaaaaa"])
 def test_a_public_bind_with_a_weak_token_is_refused(token):
     with pytest.raises(SettingsError):
         Settings(host="0.0.0.0", token=token).checked()

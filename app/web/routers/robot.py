@@ -1,7 +1,8 @@
 """The serial robot over HTTP: connect, mode, writes with their ACK, save, gains as a file.
 
-The serial port is a physical machine, so every route here is the operator's (the token,
-or the host's own loopback): 401 without a token, 403 with a wrong one. A write answers
+The serial port is a physical machine, so every route here is the teacher's: 401 without
+a credential, 403 with a wrong one. ``GET /api/robot`` (the link's status and values) is
+also open to students when the teacher allows it (``POST /api/teacher/robot-access``). A write answers
 with the value the robot echoed, or 422 with the robot's reason and bounds; a bad URL is
 a 422, a port that cannot be opened or a robot that does not answer a 502.
 """
@@ -25,7 +26,9 @@ from app.robot.session import (
     check_url,
     list_ports,
 )
-from app.web.api import OperatorDep, Strict
+from app.web.access import Command, Refused, authorize
+from app.web.deps import CallerDep, LabDep, TeacherDep, require_teacher
+from app.web.models import Strict
 
 router = APIRouter(tags=["robot"])
 
@@ -48,7 +51,7 @@ class SetIn(Strict):
 
 
 def robot_of(request: Request) -> RobotSession:
-    return request.app.state.robot
+    return request.app.state.lab.robot
 
 
 def _error(status: int, msg: str, **extra: Any) -> JSONResponse:
@@ -69,19 +72,24 @@ def _robot_call(fn, *args):
 
 
 @router.get("/api/robot")
-def get_robot(_: OperatorDep, request: Request) -> dict:
+def get_robot(caller: CallerDep, lab: LabDep, request: Request) -> dict:
     """The link's status, the robot's values with their bounds, passthrough timing."""
-    return robot_of(request).status()
+    policy = lab.rules.policy()
+    try:
+        authorize(caller, policy, Command.READ, policy.robot_id)
+    except Refused:
+        require_teacher(request)  # 401 without a credential, 403 with a wrong one
+    return lab.robot.status()
 
 
 @router.get("/api/robot/ports")
-def get_ports(_: OperatorDep) -> list[dict[str, str]]:
+def get_ports(_: TeacherDep) -> list[dict[str, str]]:
     """Serial ports on this machine."""
     return list_ports()
 
 
 @router.post("/api/robot/connect")
-def post_connect(body: ConnectIn, _: OperatorDep, request: Request):
+def post_connect(body: ConnectIn, _: TeacherDep, request: Request):
     robot = robot_of(request)
     try:
         url = check_url(body.url)
@@ -97,21 +105,21 @@ def post_connect(body: ConnectIn, _: OperatorDep, request: Request):
 
 
 @router.post("/api/robot/disconnect")
-def post_disconnect(_: OperatorDep, request: Request) -> dict:
+def post_disconnect(_: TeacherDep, request: Request) -> dict:
     robot = robot_of(request)
     robot.disconnect()
     return robot.status()
 
 
 @router.post("/api/robot/mode")
-def post_mode(body: ModeIn, _: OperatorDep, request: Request):
+def post_mode(body: ModeIn, _: TeacherDep, request: Request):
     robot = robot_of(request)
     result = _robot_call(robot.set_mode, body.mode)
     return result if isinstance(result, Response) else robot.status()
 
 
 @router.post("/api/robot/set")
-def post_set(body: SetIn, _: OperatorDep, request: Request):
+def post_set(body: SetIn, _: TeacherDep, request: Request):
     """Write one value; shown as applied only with the robot's ACK (the echoed value)."""
     robot = robot_of(request)
     result = _robot_call(robot.set, body.name, body.value)
@@ -121,14 +129,14 @@ def post_set(body: SetIn, _: OperatorDep, request: Request):
 
 
 @router.post("/api/robot/save")
-def post_save(_: OperatorDep, request: Request):
+def post_save(_: TeacherDep, request: Request):
     robot = robot_of(request)
     result = _robot_call(robot.save)
     return result if isinstance(result, Response) else {"saved": True}
 
 
 @router.get("/api/robot/gains.txt", response_class=PlainTextResponse)
-def get_gains(_: OperatorDep, request: Request):
+def get_gains(_: TeacherDep, request: Request):
     """The robot's values as a text file, ``NAME = VALUE`` a line."""
     result = _robot_call(robot_of(request).export_gains)
     if isinstance(result, Response):
@@ -139,7 +147,7 @@ def get_gains(_: OperatorDep, request: Request):
 
 @router.post("/api/robot/gains", openapi_extra={"requestBody": {"content": {
     "text/plain": {"schema": {"type": "string"}}}, "required": True}})
-async def post_gains(_: OperatorDep, request: Request):
+async def post_gains(_: TeacherDep, request: Request):
     """Restore a file from ``GET /api/robot/gains.txt``; a bad line refuses the whole file."""
     robot = robot_of(request)
     raw = await request.body()

@@ -1,0 +1,114 @@
+"""The routes' dependencies as named ``Annotated`` aliases: who is calling, their bike, the
+lab's parts. Routers import these, never each other.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import Depends, HTTPException, Request
+from starlette.requests import HTTPConnection
+
+from app.robot.session import RobotSession
+from app.runtime.registry import SessionRegistry
+from app.web.access import (
+    Caller,
+    Command,
+    Refused,
+    Role,
+    SessionView,
+    authorize,
+    is_loopback,
+    presented_token,
+    token_matches,
+)
+from app.web.classroom import Classroom
+from app.web.lifecycle import Lab
+from app.web.seats import SEAT_COOKIE, SeatRefused, well_formed
+from app.web.settings import Settings
+from app.web.signin import TEACHER_COOKIE
+
+
+def lab_of(conn: HTTPConnection) -> Lab:
+    return conn.app.state.lab
+
+
+def caller_of(conn: HTTPConnection) -> Caller:
+    """Who is calling: the teacher (signed in, the token, or loopback in the shared lab),
+    or a student (owning the bike of their seat cookie, if it has one)."""
+    lab = lab_of(conn)
+    st = lab.settings
+    address = conn.client.host if conn.client else None
+    teacher = (lab.teacher_sessions.valid(conn.cookies.get(TEACHER_COOKIE))
+               or token_matches(presented_token(conn.headers), st.token_value)
+               or (st.loopback_is_teacher and is_loopback(address)))
+    secret = conn.cookies.get(SEAT_COOKIE)
+    session = lab.seats.session_of(secret) if lab.registry.mode == "per_student" else None
+    if well_formed(secret):
+        conn.state.seat_cookie = secret  # renewed on the way out: the seat is in use
+    return Caller(Role.TEACHER if teacher else Role.STUDENT,
+                  owns=session.id if session is not None else None, address=address)
+
+
+def bike_of(request: Request) -> SessionView:
+    """The caller's bike, with the caller's rights.
+
+    Shared mode: the one shared bike. A bike per student: the bike of the caller's seat;
+    a caller with a seat but no bike yet gets one with its first change; a caller with no
+    seat (it never opened /lab/) reads the shared bike and may change nothing.
+    """
+    lab = lab_of(request)
+    caller = caller_of(request)
+    registry = lab.registry
+    if registry.mode == "shared":
+        return lab.view(registry.main, caller)
+    if caller.owns is not None:
+        return lab.view(registry.get(caller.owns) or registry.main, caller)
+    secret = request.cookies.get(SEAT_COOKIE)
+    if request.method not in ("GET", "HEAD") and well_formed(secret) and not caller.is_teacher:
+        try:
+            session = lab.seats.claim(secret, caller.address)
+        except SeatRefused as exc:
+            raise HTTPException(503, str(exc)) from None
+        return lab.view(session, Caller(caller.role, owns=session.id, address=caller.address))
+    return lab.view(registry.main, caller)
+
+
+def require_teacher(request: Request) -> Caller:
+    """401 without a credential, 403 with a wrong one."""
+    caller = caller_of(request)
+    try:
+        authorize(caller, lab_of(request).rules.policy(), Command.TEACH)
+    except Refused:
+        if (presented_token(request.headers) is None
+                and request.cookies.get(TEACHER_COOKIE) is None):
+            raise HTTPException(401, "sign in as the teacher (the token)",
+                                headers={"WWW-Authenticate": "Bearer"}) from None
+        raise HTTPException(403, "that is not the teacher's token, or the sign-in expired") from None
+    return caller
+
+
+def registry_of(request: Request) -> SessionRegistry:
+    return lab_of(request).registry
+
+
+def settings_of(request: Request) -> Settings:
+    return lab_of(request).settings
+
+
+def classroom_of(request: Request) -> Classroom:
+    return lab_of(request).classroom
+
+
+def robot_of(request: Request) -> RobotSession:
+    return lab_of(request).robot
+
+
+LabDep = Annotated[Lab, Depends(lab_of)]
+CallerDep = Annotated[Caller, Depends(caller_of)]
+BikeDep = Annotated[SessionView, Depends(bike_of)]
+TeacherDep = Annotated[Caller, Depends(require_teacher)]
+RegistryDep = Annotated[SessionRegistry, Depends(registry_of)]
+SettingsDep = Annotated[Settings, Depends(settings_of)]
+ClassroomDep = Annotated[Classroom, Depends(classroom_of)]
+RobotDep = Annotated[RobotSession, Depends(robot_of)]

@@ -1,0 +1,1 @@
+"""The lab's HTTP and WebSocket routes, one module per resource."""

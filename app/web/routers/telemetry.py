@@ -1,0 +1,116 @@
+"""Telemetry: the recent history as CSV, and the state streamed over a WebSocket.
+
+``WS /api/telemetry?hz=30`` streams the caller's bike (``?session=<public id>`` another
+one, read-only, as the projector does). The socket only sends: a frame from the client
+larger than ``MAX_CLIENT_FRAME`` closes it (1009). It closes with 4404 when its bike is
+reaped, and 1008 with the reason when the caller may not watch that bike.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import math
+import time
+from typing import Annotated
+
+from fastapi import APIRouter, Query, WebSocket
+from fastapi.responses import PlainTextResponse, Response
+from starlette.websockets import WebSocketDisconnect
+
+from app.runtime.pacer import Pacer
+from app.web.access import Command, Refused, authorize
+from app.web.deps import BikeDep, caller_of, lab_of
+
+router = APIRouter(tags=["telemetry"])
+CLOSE_GONE = 4404
+CLOSE_TOO_BIG = 1009
+MAX_CLIENT_FRAME = 256
+CHECK_EVERY_S = 1.0
+_snapshots: dict[str, tuple[float, str]] = {}  # one JSON text per bike per frame, shared
+
+
+@router.get("/api/telemetry.csv", response_class=PlainTextResponse)
+def get_telemetry_csv(bike: BikeDep,
+                      seconds: Annotated[float, Query(gt=0, le=60)] = 10.0) -> Response:
+    rows = bike.history(seconds)
+    body = bike.telemetry.to_csv(rows)
+    return Response(body, media_type="text/csv",
+                    headers={"Content-Disposition": 'attachment; filename="bikelab-telemetry.csv"'})
+
+
+def _snapshot(session, max_age_s: float) -> str:
+    """The bike's state as JSON, shared by every socket on it within ``max_age_s``."""
+    now = time.monotonic()
+    cached = _snapshots.get(session.id)
+    if cached is not None and now - cached[0] < max_age_s:
+        return cached[1]
+    text = json.dumps(session.state().as_dict())
+    _snapshots[session.id] = (now, text)
+    return text
+
+
+@router.websocket("/api/telemetry")
+async def ws_telemetry(websocket: WebSocket) -> None:
+    """Streams the bike's state as JSON, at ``?hz=`` (default 30, 1–60)."""
+    lab = lab_of(websocket)
+    await websocket.accept()
+    try:
+        hz = float(websocket.query_params.get("hz", 30))
+    except ValueError:
+        hz = float("nan")
+    if not (math.isfinite(hz) and 1 <= hz <= 60):
+        await websocket.close(code=1008, reason="hz must be between 1 and 60")
+        return
+    caller = caller_of(websocket)
+    wanted = websocket.query_params.get("session")
+    registry = lab.registry
+    if wanted:
+        session = registry.get(wanted)
+        if session is None:
+            await websocket.close(code=CLOSE_GONE, reason="no such bike")
+            return
+        try:
+            authorize(caller, lab.rules.policy(), Command.READ, session.id)
+        except Refused as exc:
+            await websocket.close(code=1008, reason=str(exc)[:120])
+            return
+    elif registry.mode == "per_student" and caller.owns is not None:
+        session = registry.get(caller.owns) or registry.main
+    else:
+        session = registry.main
+    period = 1.0 / hz
+
+    async def drain() -> None:
+        while True:
+            msg = await websocket.receive()
+            if msg["type"] == "websocket.disconnect":
+                raise WebSocketDisconnect()
+            data = msg.get("bytes") or (msg.get("text") or "").encode()
+            if len(data) > MAX_CLIENT_FRAME:
+                await websocket.close(code=CLOSE_TOO_BIG, reason="this socket only sends")
+                raise WebSocketDisconnect()
+
+    reaped_watch = lab.bike_exists(session.id)  # the real robot is not reaped: not watched
+    reader = asyncio.create_task(drain())
+    pacer = Pacer(period, time.monotonic)  # a slow reader: skip ahead rather than burst
+    next_check = time.monotonic() + CHECK_EVERY_S
+    try:
+        while not reader.done():
+            now = time.monotonic()
+            if now >= next_check:
+                next_check = now + CHECK_EVERY_S
+                if reaped_watch and not lab.bike_exists(session.id):
+                    await websocket.close(code=CLOSE_GONE, reason="this bike was removed after "
+                                          "it was left idle; reload the lab for a new one")
+                    return
+            await websocket.send_text(_snapshot(session, min(period, 1 / 60) / 2))
+            await asyncio.sleep(pacer.delay())
+            pacer.arrived()
+    except (WebSocketDisconnect, RuntimeError):
+        return
+    finally:
+        reader.cancel()
+        with contextlib.suppress(asyncio.CancelledError, WebSocketDisconnect, RuntimeError):
+            await reader

@@ -1,0 +1,261 @@
+"""The server's outer wall, one ASGI middleware in front of every route and WebSocket.
+
+- **Host allow-list** (against DNS rebinding): an IP address (the bind address, or any
+  when bound to all), ``localhost`` names, and ``BIKELAB_ALLOWED_HOSTS``. Anything else
+  gets 400 (HTTP) or close 1008 (WebSocket).
+- **Origin** (against other web pages in a student's browser): a changing HTTP request or
+  any WebSocket whose ``Origin`` is not this server's own scheme and host is refused:
+  403, or close 1008 with the reason. Requests with no ``Origin`` are not from a page.
+- **Sockets per client address**, at most ``max_sockets_per_client``: close 1013.
+- **Body size**: at most ``MAX_BODY_BYTES``; more is 413, read no further.
+- **Headers** on every page: no framing (``X-Frame-Options``, CSP ``frame-ancestors``),
+  no MIME sniffing, no referrer to other sites.
+- **The seat cookie** is renewed on each response to a request that used it.
+
+A WebSocket refused here is accepted and at once closed with a code and a reason, so a
+browser's ``onclose`` sees why (1008 policy, 1013 try again later), not a bare 403.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import threading
+from collections.abc import Awaitable, Callable, MutableMapping
+from typing import Any
+from urllib.parse import urlsplit
+
+from app.web.seats import SEAT_COOKIE
+
+Scope = MutableMapping[str, Any]
+Message = MutableMapping[str, Any]
+Receive = Callable[[], Awaitable[Message]]
+Send = Callable[[Message], Awaitable[None]]
+ASGIApp = Callable[[Scope, Receive, Send], Awaitable[None]]
+
+MAX_BODY_BYTES = 1024 * 1024
+SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
+CLOSE_POLICY = 1008  # RFC 6455: the message violates the server's policy
+CLOSE_TRY_LATER = 1013  # RFC 6455 registry: try again later
+SECURITY_HEADERS = [
+    (b"x-frame-options", b"DENY"),
+    (b"content-security-policy",
+     b"frame-ancestors 'none'; base-uri 'self'; form-action 'self'; object-src 'none'"),
+    (b"x-content-type-options", b"nosniff"),
+    (b"referrer-policy", b"same-origin"),
+]
+LOCAL_NAMES = frozenset({"localhost", "localhost.localdomain", "ip6-localhost", "ip6-loopback"})
+
+
+def split_host(host_header: str) -> str:
+    """The host name of a ``Host`` header, lower case, without port or IPv6 brackets."""
+    h = host_header.strip().lower()
+    if h.startswith("["):
+        return h[1:h.find("]")] if "]" in h else h
+    return h.rsplit(":", 1)[0] if h.count(":") == 1 else h
+
+
+class HostRules:
+    """Which ``Host`` headers this server answers to."""
+
+    def __init__(self, bind_host: str, extra: frozenset[str] = frozenset()) -> None:
+        self.extra = extra
+        self.any_address = bind_host in ("0.0.0.0", "::")
+        self.bind = bind_host
+
+    def allowed(self, host_header: str | None) -> bool:
+        if not host_header:
+            return False
+        name = split_host(host_header)
+        if name in LOCAL_NAMES or name.endswith(".localhost") or name in self.extra:
+            return True
+        try:
+            addr = ipaddress.ip_address(name)
+        except ValueError:
+            return False  # a name not on the list: maybe a rebinding attack
+        return self.any_address or addr.is_loopback or name == self.bind
+
+
+def same_origin(origin: str, scheme: str, host_header: str) -> bool:
+    """Whether ``Origin`` names this server: the same scheme and the same host and port."""
+    parts = urlsplit(origin)
+    want = {"ws": "http", "wss": "https"}.get(scheme, scheme)
+    return parts.scheme == want and parts.netloc.lower() == host_header.strip().lower()
+
+
+class SocketCounter:
+    """Open WebSockets per client address."""
+
+    def __init__(self, per_address: int) -> None:
+        self.per_address = per_address
+        self._open: dict[str, int] = {}
+        self._lock = threading.Lock()
+
+    def acquire(self, address: str) -> bool:
+        with self._lock:
+            n = self._open.get(address, 0)
+            if n >= self.per_address:
+                return False
+            self._open[address] = n + 1
+            return True
+
+    def release(self, address: str) -> None:
+        with self._lock:
+            n = self._open.get(address, 0) - 1
+            if n > 0:
+                self._open[address] = n
+            else:
+                self._open.pop(address, None)
+
+    def open_for(self, address: str) -> int:
+        with self._lock:
+            return self._open.get(address, 0)
+
+
+def _header(scope: Scope, name: bytes) -> str | None:
+    for k, v in scope.get("headers", ()):
+        if k == name:
+            return v.decode("latin-1")
+    return None
+
+
+def first_subprotocol(header: str | None) -> str | None:
+    """The first subprotocol a client offers: a browser fails a handshake that names none,
+    and would then see 1006 instead of the close code and reason."""
+    offered = [p.strip() for p in (header or "").split(",") if p.strip()]
+    return offered[0] if offered else None
+
+
+async def refuse_socket(scope: Scope, receive: Receive, send: Send, code: int, reason: str) -> None:
+    """Accept a WebSocket only to close it at once with ``code`` and ``reason``."""
+    msg = await receive()
+    if msg["type"] != "websocket.connect":
+        return
+    await send({"type": "websocket.accept",
+                "subprotocol": first_subprotocol(_header(scope, b"sec-websocket-protocol"))})
+    await send({"type": "websocket.close", "code": code, "reason": reason[:120]})
+
+
+async def _respond(send: Send, status: int, detail: str) -> None:
+    body = ('{"detail": "' + detail.replace('"', "'") + '"}').encode()
+    await send({"type": "http.response.start", "status": status, "headers": [
+        (b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
+        *SECURITY_HEADERS]})
+    await send({"type": "http.response.body", "body": body})
+
+
+class Guard:
+    """The middleware: see the module docstring for each rule."""
+
+    def __init__(self, app: ASGIApp, hosts: HostRules, sockets: SocketCounter,
+                 cookie_max_age_s: int, max_body_bytes: int = MAX_BODY_BYTES) -> None:
+        self.app = app
+        self.hosts = hosts
+        self.sockets = sockets
+        self.cookie_max_age_s = cookie_max_age_s
+        self.max_body_bytes = max_body_bytes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        kind = scope["type"]
+        if kind == "websocket":
+            await self._socket(scope, receive, send)
+        elif kind == "http":
+            await self._http(scope, receive, send)
+        else:
+            await self.app(scope, receive, send)
+
+    async def _socket(self, scope: Scope, receive: Receive, send: Send) -> None:
+        host = _header(scope, b"host")
+        if not self.hosts.allowed(host):
+            await refuse_socket(scope, receive, send, CLOSE_POLICY, "this host name is not allowed")
+            return
+        origin = _header(scope, b"origin")
+        if origin is not None and not same_origin(origin, scope.get("scheme", "ws"), host or ""):
+            await refuse_socket(scope, receive, send, CLOSE_POLICY,
+                                "cross-origin WebSocket refused: open the lab from this server")
+            return
+        address = (scope.get("client") or ("?", 0))[0]
+        if not self.sockets.acquire(address):
+            await refuse_socket(scope, receive, send, CLOSE_TRY_LATER,
+                                f"too many open sockets from this address "
+                                f"({self.sockets.per_address}); close some tabs")
+            return
+        try:
+            await self.app(scope, receive, send)
+        finally:
+            self.sockets.release(address)
+
+    async def _http(self, scope: Scope, receive: Receive, send: Send) -> None:
+        host = _header(scope, b"host")
+        if not self.hosts.allowed(host):
+            await _respond(send, 400, "this host name is not allowed (BIKELAB_ALLOWED_HOSTS)")
+            return
+        method = scope.get("method", "GET")
+        if method not in SAFE_METHODS:
+            origin = _header(scope, b"origin")
+            fetch_site = _header(scope, b"sec-fetch-site")
+            if ((origin is not None and not same_origin(origin, scope.get("scheme", "http"), host or ""))
+                    or fetch_site == "cross-site"):
+                await _respond(send, 403, "cross-origin requests are refused")
+                return
+        length = _header(scope, b"content-length")
+        if length is not None and (not length.isdigit() or int(length) > self.max_body_bytes):
+            await _respond(send, 413, f"the body must be at most {self.max_body_bytes} bytes")
+            return
+        if method not in SAFE_METHODS:
+            body, ok = await self._read_body(receive)
+            if not ok:
+                await _respond(send, 413, f"the body must be at most {self.max_body_bytes} bytes")
+                return
+            receive = _replay(body, receive)
+
+        async def send_with_headers(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                headers = list(message.get("headers", ()))
+                headers.extend(SECURITY_HEADERS)
+                seat = scope.get("state", {}).get("seat_cookie")
+                if seat:
+                    headers.append((b"set-cookie", seat_cookie(seat, self.cookie_max_age_s)))
+                message["headers"] = headers
+            await send(message)
+
+        await self.app(scope, receive, send_with_headers)
+
+    async def _read_body(self, receive: Receive) -> tuple[bytes, bool]:
+        chunks: list[bytes] = []
+        size = 0
+        while True:
+            msg = await receive()
+            if msg["type"] != "http.request":
+                return b"".join(chunks), True
+            chunk = msg.get("body", b"")
+            size += len(chunk)
+            if size > self.max_body_bytes:
+                return b"", False
+            chunks.append(chunk)
+            if not msg.get("more_body", False):
+                return b"".join(chunks), True
+
+
+def _replay(body: bytes, receive: Receive) -> Receive:
+    sent = False
+
+    async def replay() -> Message:
+        nonlocal sent
+        if not sent:
+            sent = True
+            return {"type": "http.request", "body": body, "more_body": False}
+        return await receive()
+
+    return replay
+
+
+def seat_cookie(secret: str, max_age_s: int) -> bytes:
+    return (f"{SEAT_COOKIE}={secret}; Max-Age={max_age_s}; Path=/; HttpOnly; SameSite=Lax"
+            ).encode()
+
+
+async def refuse_socket_after_connect(websocket: Any, code: int, reason: str) -> None:
+    """The same as ``refuse_socket``, for a route holding a Starlette WebSocket."""
+    await websocket.accept(
+        subprotocol=first_subprotocol(websocket.headers.get("sec-websocket-protocol")))
+    await websocket.close(code=code, reason=reason[:120])
