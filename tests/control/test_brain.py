@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from typing import get_args
 
 import numpy as np
 import pytest
@@ -15,21 +16,35 @@ from control.brain import Brain, BrainConfig
 from control.driver import MotorConstants, TorqueDriver
 from control.hw import PWM_MAX, BridgeCommand
 from control.lqr import bryson, closed_loop_poles, lqr
-from control.params import ControllerParams, EstimatorParams, SafetyParams
+from control.params import (
+    ControllerKind,
+    ControllerParams,
+    EstimatorKind,
+    EstimatorParams,
+    SafetyParams,
+)
 from control.pid import Pid
 from control.safety import TiltCutoff
 from sim.imu import Gy80
-from sim.params import BikeParams, SensorParams
+from sim.params import BikeParams, MotorParams, SensorParams
 from sim.reference import linear_model
 
-ESTIMATORS = ("gravity", "gyro", "complementary", "dcm")
-CONTROLLERS = ("off", "seed", "pid", "pid_wheel", "lqr")
-MOTOR = MotorConstants(0.0535, 0.069, 2.18, 10.0, 2.0)
+# Every kind the schema offers, and the schema's defaults: a new estimator or controller is
+# covered here without a change, and a changed default is not masked by a stale copy.
+ESTIMATORS = get_args(EstimatorKind)
+CONTROLLERS = get_args(ControllerKind)
+_M = MotorParams()
+MOTOR = MotorConstants(_M.k_t_nm_a, _M.k_e_v_s_rad, _M.resistance_ohm, _M.supply_v,
+                       _M.current_limit_a)
+COUNTS_PER_REV = SensorParams().encoder.counts_per_rev
 
 
 def lqr_gains() -> tuple[float, float, float]:
+    """The brain's LQR gains for the default robot, with the schema's Bryson weights."""
+    c = ControllerParams()
     a, b = linear_model(BikeParams())
-    q, r = bryson([math.radians(3.0), 0.5, 100.0], 0.1)
+    q, r = bryson([math.radians(c.lqr_max_lean_deg), c.lqr_max_rate_rad_s,
+                   c.lqr_max_wheel_speed_rad_s], c.lqr_max_torque_nm)
     k = -lqr(a, b, q, r)[0]
     return (float(k[0]), float(k[1]), float(k[2]))
 
@@ -40,7 +55,7 @@ def make_brain(estimator: str, controller: str) -> Brain:
         controller=ControllerParams(kind=controller),
         safety=SafetyParams(),
         motor=MOTOR,
-        counts_per_rev=400,
+        counts_per_rev=COUNTS_PER_REV,
         lqr_gains=lqr_gains() if controller == "lqr" else None,
     ))
 
@@ -128,14 +143,18 @@ def test_driver_command_is_valid_and_points_the_way_of_the_voltage(torque, speed
     cmd = driver.command(torque, speed)
     assert cmd.pwm <= round(PWM_MAX * limit / 100) + 1
     lim = MOTOR.k_t_nm_a * MOTOR.current_limit_a
-    if abs(torque) >= lim:
-        # Saturated: full duty the torque's way; the drive's current limit holds 2 A.
-        assert cmd.mode == ("forward" if torque > 0 else "reverse")
-        assert cmd.pwm == round(PWM_MAX * limit / 100)
+    held = max(-lim, min(lim, torque))  # a demand past the current limit is held at it
+    volts = held * MOTOR.resistance_ohm / MOTOR.k_t_nm_a + MOTOR.k_e_v_s_rad * speed
+    if not cmd.pwm:
         return
-    volts = torque * MOTOR.resistance_ohm / MOTOR.k_t_nm_a + MOTOR.k_e_v_s_rad * speed
-    if cmd.pwm:
-        assert cmd.mode == ("forward" if volts > 0 else "reverse")
+    assert cmd.mode == ("forward" if volts > 0 else "reverse")
+    if abs(volts) <= MOTOR.supply_v * limit / 100:
+        # Not cut by the output limit: the current stays within the limit, within the
+        # half a duty step that rounding to 8 bits may add (|V − k_e·φ̇| <= I_max·R).
+        applied = cmd.pwm / PWM_MAX * MOTOR.supply_v * (1 if cmd.mode == "forward" else -1)
+        current = (applied - MOTOR.k_e_v_s_rad * speed) / MOTOR.resistance_ohm
+        half_step_a = MOTOR.supply_v / PWM_MAX / 2 / MOTOR.resistance_ohm
+        assert abs(current) <= MOTOR.current_limit_a + half_step_a + 1e-9
 
 
 def test_driver_delivers_the_asked_torque_below_the_limits():

@@ -58,8 +58,8 @@ def test_linear_model_is_not_the_jacobian_away_from_upright(bike):
 
 
 def motor_torque_derivatives(motor: MotorParams) -> tuple[float, float]:
-    """∂τ/∂V and ∂τ/∂φ̇ of the simulated motor driving forward, away from its current limit,
-    by differences of ``MotorModel.net_torque`` (friction included)."""
+    """∂τ/∂V and ∂τ/∂φ̇ of the simulated motor driving forward, by differences of
+    ``MotorModel.net_torque`` (friction included; the simulated bridge clamps no current)."""
     model = MotorModel(motor)
     pwm = PWM_MAX // 2
     model.set_pins(1, 0, pwm)
@@ -68,14 +68,13 @@ def motor_torque_derivatives(motor: MotorParams) -> tuple[float, float]:
     low = model.net_torque(0.0)
     model.set_pins(1, 0, pwm + 1)
     high = model.net_torque(0.0)
-    assert not model.limited  # a half-duty stall current of 2.3 A would be: raise the limit
     d_volts = (high - low) / (motor.supply_v / PWM_MAX)
     return d_volts, d_speed
 
 
 @pytest.mark.parametrize("bike", BIKES.values(), ids=BIKES.keys())
 def test_voltage_model_is_the_jacobian_of_dynamics_through_the_simulated_motor(bike):
-    motor = MotorParams(current_limit_a=10.0)
+    motor = MotorParams()
     dtau_dv, dtau_dspeed = motor_torque_derivatives(motor)
     av, bv = linear_model_voltage(bike, motor)
     jx, ju = jacobians(lambda x, tau: dynamics(0.0, x, tau, bike), UPRIGHT, 0.0)
