@@ -1,6 +1,7 @@
 """The real-time loop: steps every session against the wall clock.
 
-- It sleeps until absolute deadlines t₀ + k·T (T = 1/tick rate), so errors never add up.
+- It sleeps until absolute deadlines t₀ + k·T (T = 1/tick rate, a ``Pacer``), so errors
+  never add up.
 - Each tick hands every session T of wall time; a session runs as many whole control
   periods as its speed allows (slow motion is fewer periods per tick), so simulated time
   never depends on wall jitter.
@@ -21,6 +22,8 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import numpy as np
+
+from app.runtime.pacer import Pacer
 
 
 @dataclass
@@ -94,20 +97,16 @@ class RealTimeLoop:
         self._raise_priority()
         period = self.period_s
         clock = time.perf_counter
-        deadline = clock() + period
+        # No spinning while waiting: the CPU is shared with viser.
+        pacer = Pacer(period, clock, time.sleep)
         while not self._stop.is_set():
+            before = pacer.overruns
+            late = pacer.wait()
             now = clock()
-            if now < deadline:
-                time.sleep(deadline - now)  # no spinning: the CPU is shared with viser
-                now = clock()
-            late = now - deadline
-            if late >= period:
-                missed = int(late / period)
+            if pacer.overruns != before:
                 with self._lock:
-                    self.overruns += missed
-                deadline += missed * period
-                late = now - deadline
-            t0 = clock()
+                    self.overruns += pacer.overruns - before
+            t0 = now
             for session in list(self.sessions()):
                 try:
                     session.tick(period)
@@ -119,7 +118,6 @@ class RealTimeLoop:
                 self._errors.append(late)
                 self._tick_times.append(now)
                 self._busy.append(busy)
-            deadline += period
 
     def stats(self) -> LoopStats:
         with self._lock:

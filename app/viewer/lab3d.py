@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import viser
 
+from app.runtime.pacer import Pacer
 from app.runtime.session import Session, SessionState
 from app.viewer.panel import Panel
 from app.viewer.scene import BikeScene
@@ -163,18 +164,14 @@ class Lab3D:
     # ---- the display thread -----------------------------------------------------------
     def _run(self) -> None:
         clock = time.perf_counter
-        deadline = clock()
+        pacer = Pacer(self.period_s, clock, self._stop.wait)  # late: skip ahead, never burst
         tick = 0
         while not self._stop.is_set():
-            deadline += self.period_s  # read each tick: the server lowers it under load
+            pacer.period_s = self.period_s  # read each tick: the server lowers it under load
             self._tick(tick)
             self._tick_times.append(clock())
             tick += 1
-            delay = deadline - clock()
-            if delay < 0:  # late: skip ahead rather than burst
-                deadline = clock()
-                delay = 0.001
-            self._stop.wait(delay)
+            pacer.wait()
 
     @property
     def rate_hz(self) -> float:
