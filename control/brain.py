@@ -29,7 +29,7 @@ from control.controllers import Estimate, Off, PidLean, Seed, StateFeedback
 from control.dcm import Dcm
 from control.driver import MotorConstants, TorqueDriver
 from control.filters import Complementary, GravityAngle, GyroIntegrator, LowPass
-from control.hw import COAST, MAG_LSB_PER_GAUSS, BridgeCommand, RawSample
+from control.hw import ASSUMED_MAG_LSB_PER_GAUSS, COAST, BridgeCommand, RawSample
 from control.params import ControllerParams, EstimatorParams, SafetyParams
 from control.safety import TiltCutoff
 
@@ -145,7 +145,7 @@ class Brain:
         m = sample.mag
         mag = None
         if MAG_OVERFLOW not in m:  # registers are X, Z, Y
-            k = 1.0 / MAG_LSB_PER_GAUSS
+            k = 1.0 / ASSUMED_MAG_LSB_PER_GAUSS
             mag = (m[0] * k, m[2] * k, m[1] * k)
         self.accel_g = accel
         self.gravity_lean_rad = math.atan2(accel[1], accel[2])

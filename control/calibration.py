@@ -18,18 +18,18 @@ import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 
-from control.hw import ACCEL_LSB_PER_G, GYRO_DPS_PER_DIGIT
+from control.hw import ASSUMED_ACCEL_LSB_PER_G, ASSUMED_GYRO_DPS_PER_LSB
 
 AXES = ("x", "y", "z")
 POSITIONS = ("x_up", "x_down", "y_up", "y_down", "z_up", "z_down")
-_GYRO_RAD_PER_DIGIT = math.radians(GYRO_DPS_PER_DIGIT)
+_GYRO_RAD_PER_LSB = math.radians(ASSUMED_GYRO_DPS_PER_LSB)
 
 
 @dataclass(frozen=True)
 class Calibration:
     """Per-axis accelerometer sensitivity (counts/g) and bias (counts), gyro bias (counts)."""
 
-    accel_sensitivity: tuple[float, float, float] = (ACCEL_LSB_PER_G,) * 3
+    accel_sensitivity: tuple[float, float, float] = (ASSUMED_ACCEL_LSB_PER_G,) * 3
     accel_bias: tuple[float, float, float] = (0.0, 0.0, 0.0)
     gyro_bias: tuple[float, float, float] = (0.0, 0.0, 0.0)
     source: str = field(default="nominal", compare=False)
@@ -42,7 +42,7 @@ class Calibration:
     def gyro_rad_s(self, raw: Sequence[int]) -> tuple[float, float, float]:
         """Angular rate in rad/s from raw counts: (Sensor − Bias) × 8.75 mdps."""
         b = self.gyro_bias
-        k = _GYRO_RAD_PER_DIGIT
+        k = _GYRO_RAD_PER_LSB
         return ((raw[0] - b[0]) * k, (raw[1] - b[1]) * k, (raw[2] - b[2]) * k)
 
 

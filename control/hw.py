@@ -12,9 +12,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol
 
-ACCEL_LSB_PER_G = 256.0  # ADXL345, full resolution
-GYRO_DPS_PER_DIGIT = 0.00875  # L3G4200D at ±250 dps
-MAG_LSB_PER_GAUSS = 1090.0  # HMC5883L at ±1.3 Ga
+# The datasheet scales the firmware assumes (docs/physics.md#imu). A real chip, and the
+# simulated one, is off from them by its own scale error: the accelerometer's is measured
+# by calibration (control/calibration.py), the others' are not.
+ASSUMED_ACCEL_LSB_PER_G = 256.0  # ADXL345, full resolution
+ASSUMED_GYRO_DPS_PER_LSB = 0.00875  # L3G4200D at ±250 dps
+ASSUMED_MAG_LSB_PER_GAUSS = 1090.0  # HMC5883L at ±1.3 Ga
 PWM_MAX = 255
 
 

@@ -38,9 +38,13 @@ import numpy as np
 
 from sim.params import G_M_S2, BikeParams, SensorParams
 
-ACCEL_LSB_PER_G = 256.0
-GYRO_DPS_PER_LSB = 0.00875
-MAG_LSB_PER_GA = 1090.0
+# The chips' nominal sensitivities, their datasheets' figures (docs/physics.md#imu). A
+# simulated chip's true scale is off from them by its own scale error (the accelerometer's
+# and the gyro's ``scale_error``); the brain assumes the nominal figures
+# (control/hw.py, ``ASSUMED_*``). Those are two facts, with two names.
+ACCEL_NOMINAL_LSB_PER_G = 256.0
+GYRO_NOMINAL_DPS_PER_LSB = 0.00875
+MAG_NOMINAL_LSB_PER_GAUSS = 1090.0
 ACCEL_MIN, ACCEL_MAX = -512, 511
 GYRO_MIN, GYRO_MAX = -32768, 32767
 MAG_MIN, MAG_MAX, MAG_OVERFLOW = -2048, 2047, -4096
@@ -92,18 +96,18 @@ class Gy80:
         self.accel_period_s = 1.0 / a.odr_hz
         self.gyro_period_s = 1.0 / gy.odr_hz
         self.mag_period_s = 1.0 / m.odr_hz
-        self._a_scale = [ACCEL_LSB_PER_G / G_M_S2 * (1 + s / 100) for s in _xyz(a.scale_error)]
-        self._a_bias = [b / 1000 * ACCEL_LSB_PER_G for b in _xyz(a.bias)]
-        self._a_noise = a.noise_ug_rthz * 1e-6 * math.sqrt(a.odr_hz / 2) * ACCEL_LSB_PER_G
-        self._g_scale = [math.degrees(1.0) / GYRO_DPS_PER_LSB * (1 + s / 100)
+        self._a_scale = [ACCEL_NOMINAL_LSB_PER_G / G_M_S2 * (1 + s / 100) for s in _xyz(a.scale_error)]
+        self._a_bias = [b / 1000 * ACCEL_NOMINAL_LSB_PER_G for b in _xyz(a.bias)]
+        self._a_noise = a.noise_ug_rthz * 1e-6 * math.sqrt(a.odr_hz / 2) * ACCEL_NOMINAL_LSB_PER_G
+        self._g_scale = [math.degrees(1.0) / GYRO_NOMINAL_DPS_PER_LSB * (1 + s / 100)
                          for s in _xyz(gy.scale_error)]
-        self._g_bias = [b / GYRO_DPS_PER_LSB for b in _xyz(gy.bias)]
-        self._g_noise = gy.noise_dps_rthz * math.sqrt(gy.odr_hz / 2) / GYRO_DPS_PER_LSB
-        self._m_bias = [b / 1000 * MAG_LSB_PER_GA for b in _xyz(m.bias)]
-        self._m_noise = m.noise_mga / 1000 * MAG_LSB_PER_GA
-        self._m_north = m.field_north_ga * MAG_LSB_PER_GA
-        self._m_down = m.field_down_ga * MAG_LSB_PER_GA
-        self._m_motor = m.motor_disturbance_mga_a / 1000 * MAG_LSB_PER_GA
+        self._g_bias = [b / GYRO_NOMINAL_DPS_PER_LSB for b in _xyz(gy.bias)]
+        self._g_noise = gy.noise_dps_rthz * math.sqrt(gy.odr_hz / 2) / GYRO_NOMINAL_DPS_PER_LSB
+        self._m_bias = [b / 1000 * MAG_NOMINAL_LSB_PER_GAUSS for b in _xyz(m.bias)]
+        self._m_noise = m.noise_mga / 1000 * MAG_NOMINAL_LSB_PER_GAUSS
+        self._m_north = m.field_north_ga * MAG_NOMINAL_LSB_PER_GAUSS
+        self._m_down = m.field_down_ga * MAG_NOMINAL_LSB_PER_GAUSS
+        self._m_motor = m.motor_disturbance_mga_a / 1000 * MAG_NOMINAL_LSB_PER_GAUSS
         self.accel: tuple[int, int, int] = (0, 0, 0)
         self.gyro: tuple[int, int, int] = (0, 0, 0)
         self.mag: tuple[int, int, int] = (0, 0, 0)

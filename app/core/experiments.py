@@ -22,7 +22,7 @@ import numpy as np
 from app.core.params import LabParams
 from control.calibration import POSITIONS, Calibration, accel_six_position, gyro_still, mean3
 from sim.bench import spin_up
-from sim.imu import ACCEL_LSB_PER_G, GYRO_DPS_PER_LSB, Gy80
+from sim.imu import ACCEL_NOMINAL_LSB_PER_G, GYRO_NOMINAL_DPS_PER_LSB, Gy80
 from sim.motor import PWM_MAX, MotorModel, document_step_response, step_response, time_constant_s
 from sim.params import MotorParams
 
@@ -70,9 +70,9 @@ class CalibrationRun:
 def true_calibration(params: LabParams) -> tuple[Vec3, Vec3, Vec3]:
     """The injected accelerometer sensitivity and bias and gyro bias, in counts."""
     a, g = params.sensors.accel, params.sensors.gyro
-    sens = tuple(ACCEL_LSB_PER_G * (1 + getattr(a.scale_error, k) / 100) for k in "xyz")
-    bias = tuple(getattr(a.bias, k) / 1000 * ACCEL_LSB_PER_G for k in "xyz")
-    gyro = tuple(getattr(g.bias, k) / GYRO_DPS_PER_LSB for k in "xyz")
+    sens = tuple(ACCEL_NOMINAL_LSB_PER_G * (1 + getattr(a.scale_error, k) / 100) for k in "xyz")
+    bias = tuple(getattr(a.bias, k) / 1000 * ACCEL_NOMINAL_LSB_PER_G for k in "xyz")
+    gyro = tuple(getattr(g.bias, k) / GYRO_NOMINAL_DPS_PER_LSB for k in "xyz")
     return sens, bias, gyro  # type: ignore[return-value]
 
 

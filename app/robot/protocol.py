@@ -270,7 +270,7 @@ class Telemetry:
     cycle: int
     t_ms: int
     lean_deg: float
-    lean_rate_dps: float
+    lean_rate_deg_s: float
     wheel_speed_rad_s: float
     torque_nm: float
     in1: int

@@ -457,7 +457,7 @@ class SerialRunner:
             self._wheel_angle += tel.wheel_speed_rad_s * dt
             row = Row(
                 t_s=self._t_s, lean_deg=NAN, lean_est_deg=tel.lean_deg, gravity_lean_deg=NAN,
-                lean_rate_deg_s=tel.lean_rate_dps, wheel_speed_rad_s=tel.wheel_speed_rad_s,
+                lean_rate_deg_s=tel.lean_rate_deg_s, wheel_speed_rad_s=tel.wheel_speed_rad_s,
                 wheel_speed_est_rad_s=tel.wheel_speed_rad_s, wheel_angle_rad=self._wheel_angle,
                 pwm_duty=tel.pwm, in1=tel.in1, in2=tel.in2, motor_current_a=NAN,
                 motor_torque_nm=tel.torque_nm, torque_demand_nm=tel.torque_nm,

@@ -11,11 +11,11 @@ import pytest
 from control.batch import BatchBrain, BatchBrainConfig
 from control.brain import Brain, BrainConfig
 from control.driver import MotorConstants
-from control.hw import GYRO_DPS_PER_DIGIT
+from control.hw import ASSUMED_GYRO_DPS_PER_LSB
 from control.params import ControllerParams, EstimatorParams, SafetyParams
 
 MOTOR = MotorConstants(0.0535, 0.069, 2.18, 10.0, 2.0)
-GYRO_RAD_PER_COUNT = math.radians(GYRO_DPS_PER_DIGIT)
+GYRO_RAD_PER_COUNT = math.radians(ASSUMED_GYRO_DPS_PER_LSB)
 
 
 class Sample:

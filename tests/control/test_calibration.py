@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from control.calibration import Calibration, accel_six_position, gyro_still, mean3
-from control.hw import ACCEL_LSB_PER_G, GYRO_DPS_PER_DIGIT
-from sim.imu import Gy80
+from control.hw import ASSUMED_ACCEL_LSB_PER_G
+from sim.imu import ACCEL_NOMINAL_LSB_PER_G, GYRO_NOMINAL_DPS_PER_LSB, Gy80
 from sim.params import BikeParams, SensorParams
 
 # Board pose for each position: (rotation axis, angle) such that the named axis points up.
@@ -33,9 +33,9 @@ def six_position_readings(imu: Gy80, n: int = 400) -> dict[str, tuple[float, flo
 
 def injected(sensors: SensorParams):
     a = sensors.accel
-    sens = tuple(ACCEL_LSB_PER_G * (1 + getattr(a.scale_error, k) / 100) for k in "xyz")
-    bias = tuple(getattr(a.bias, k) / 1000 * ACCEL_LSB_PER_G for k in "xyz")
-    gyro = tuple(getattr(sensors.gyro.bias, k) / GYRO_DPS_PER_DIGIT for k in "xyz")
+    sens = tuple(ACCEL_NOMINAL_LSB_PER_G * (1 + getattr(a.scale_error, k) / 100) for k in "xyz")
+    bias = tuple(getattr(a.bias, k) / 1000 * ACCEL_NOMINAL_LSB_PER_G for k in "xyz")
+    gyro = tuple(getattr(sensors.gyro.bias, k) / GYRO_NOMINAL_DPS_PER_LSB for k in "xyz")
     return sens, bias, gyro
 
 
@@ -48,7 +48,7 @@ def test_six_position_procedure_recovers_injected_accel_bias_and_scale():
     assert sens == pytest.approx(true_sens, abs=0.25)
     assert bias == pytest.approx(true_bias, abs=0.25)
     # The injected errors are well outside that tolerance, so nominal values would fail.
-    assert max(abs(s - ACCEL_LSB_PER_G) for s in true_sens) > 2.0
+    assert max(abs(s - ASSUMED_ACCEL_LSB_PER_G) for s in true_sens) > 2.0
     assert max(abs(b) for b in true_bias) > 2.0
 
 

@@ -12,8 +12,7 @@ from hypothesis import strategies as st
 from control.calibration import Calibration
 from control.dcm import Dcm, renormalize
 from control.filters import Complementary, GyroIntegrator, LowPass
-from control.hw import ACCEL_LSB_PER_G, GYRO_DPS_PER_DIGIT
-from sim.imu import Gy80
+from sim.imu import ACCEL_NOMINAL_LSB_PER_G, GYRO_NOMINAL_DPS_PER_LSB, Gy80
 from sim.params import BikeParams, SensorParams
 
 DT = 0.005  # 200 Hz
@@ -23,9 +22,9 @@ def accel_calibration(sensors: SensorParams, gyro_bias: bool) -> Calibration:
     """The calibration a perfect six-position run would give; gyro bias removed or not."""
     a, g = sensors.accel, sensors.gyro
     return Calibration(
-        accel_sensitivity=tuple(ACCEL_LSB_PER_G * (1 + getattr(a.scale_error, k) / 100) for k in "xyz"),
-        accel_bias=tuple(getattr(a.bias, k) / 1000 * ACCEL_LSB_PER_G for k in "xyz"),
-        gyro_bias=tuple(getattr(g.bias, k) / GYRO_DPS_PER_DIGIT for k in "xyz") if gyro_bias else (0, 0, 0),
+        accel_sensitivity=tuple(ACCEL_NOMINAL_LSB_PER_G * (1 + getattr(a.scale_error, k) / 100) for k in "xyz"),
+        accel_bias=tuple(getattr(a.bias, k) / 1000 * ACCEL_NOMINAL_LSB_PER_G for k in "xyz"),
+        gyro_bias=tuple(getattr(g.bias, k) / GYRO_NOMINAL_DPS_PER_LSB for k in "xyz") if gyro_bias else (0, 0, 0),
     )
 
 
