@@ -22,9 +22,11 @@ def accel_calibration(sensors: SensorParams, gyro_bias: bool) -> Calibration:
     """The calibration a perfect six-position run would give; gyro bias removed or not."""
     a, g = sensors.accel, sensors.gyro
     return Calibration(
-        accel_sensitivity=tuple(ACCEL_NOMINAL_LSB_PER_G * (1 + getattr(a.scale_error, k) / 100) for k in "xyz"),
+        accel_sensitivity=tuple(ACCEL_NOMINAL_LSB_PER_G * (1 + getattr(a.scale_error, k) / 100)
+                                for k in "xyz"),
         accel_bias=tuple(getattr(a.bias, k) / 1000 * ACCEL_NOMINAL_LSB_PER_G for k in "xyz"),
-        gyro_bias=tuple(getattr(g.bias, k) / GYRO_NOMINAL_DPS_PER_LSB for k in "xyz") if gyro_bias else (0, 0, 0),
+        gyro_bias=(tuple(getattr(g.bias, k) / GYRO_NOMINAL_DPS_PER_LSB for k in "xyz")
+                   if gyro_bias else (0, 0, 0)),
     )
 
 
