@@ -1,4 +1,5 @@
-"""The bikes in a process of their own: a RemoteSession behaves as a Session does."""
+"""The bikes in a process of their own: real time, isolation, and a worker that never
+outlives its server. What every runner does alike is in test_runners.py."""
 
 from __future__ import annotations
 
@@ -9,12 +10,9 @@ import textwrap
 import time
 
 import httpx
-import numpy as np
 import pytest
 from conftest import wait_for
 
-from app.core.params import ParamError
-from app.core.row import FIELDS
 from app.runtime.worker import SimHost
 
 
@@ -36,66 +34,6 @@ def test_state_advances_in_real_time(host):
     st = s.state()
     assert st.session_id == "rt" and st.status.startswith("balancing") and not st.fallen
     assert host.stats().achieved_hz > 150 and host.stats().ticks > 0
-
-
-def test_update_params_validated_here_and_used_there(host):
-    s = host.session(seed=12, session_id="gains")
-    assert wait_for(lambda: s.state().t_s > 0.3)
-    before = s.params
-    with pytest.raises(ParamError):
-        s.update_params({"controller": {"kp_nm_rad": float("nan")}})
-    assert s.params == before and s.params_version == 0 and s.state().params_version == 0
-    s.update_params({"controller": {"kind": "off"}})
-    assert s.params.controller.kind == "off" and s.params_version == 1
-    assert s.state().params_version == 1
-    # The worker's bike really has no controller now: it falls.
-    assert wait_for(lambda: s.state().fallen, timeout_s=5.0)
-    assert "motor off" in s.state().status or s.state().fallen
-
-
-def test_push_moves_the_bike_and_it_recovers(host):
-    s = host.session(seed=13, session_id="push")
-    assert wait_for(lambda: s.state().t_s > 1.0)
-    s.push(0.04)
-    peak = 0.0
-    deadline = time.monotonic() + 0.6
-    while time.monotonic() < deadline:
-        peak = max(peak, abs(s.state().lean_deg))
-        time.sleep(0.01)
-    assert peak > 0.5
-    assert wait_for(lambda: abs(s.state().lean_deg) < 1.0 and not s.state().fallen, 5.0)
-    rows = s.history(2.0)
-    assert np.abs(rows[:, FIELDS.index("push_force_n")]).max() > 0
-
-
-def test_reset_pause_and_exact_steps(host):
-    s = host.session(seed=14, session_id="steps")
-    assert wait_for(lambda: s.state().t_s > 0.5)
-    s.reset(3.0)
-    st = s.state()
-    assert st.t_s < 0.1 and abs(st.lean_deg - 3.0) < 0.5
-    s.pause()
-    assert s.state().paused
-    t0 = s.state().t_s
-    time.sleep(0.1)
-    assert s.state().t_s == t0
-    s.single_step(7)
-    assert wait_for(lambda: s.state().t_s >= t0 + 7 * s.dt_control - 1e-9, 2.0)
-    time.sleep(0.05)
-    assert round((s.state().t_s - t0) / s.dt_control) == 7
-    s.resume()
-    assert wait_for(lambda: s.state().t_s > t0 + 0.2)
-
-
-def test_history_rows_and_csv(host):
-    s = host.session(seed=15, session_id="csv")
-    assert wait_for(lambda: len(s.history()) > 100)
-    rows = s.history(0.5)
-    assert rows.shape[1] == len(FIELDS)
-    dt = np.diff(rows[:, 0])
-    assert np.allclose(dt, s.dt_control)  # no row lost or doubled
-    text = s.telemetry.to_csv(rows)
-    assert text.splitlines()[0] == ",".join(FIELDS)
 
 
 def test_sessions_are_isolated(host):
