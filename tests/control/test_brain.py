@@ -140,7 +140,8 @@ def test_bridge_command_refuses_a_fractional_or_nan_duty(pwm):
 @given(torque=st.floats(-1.0, 1.0), speed=st.floats(-150.0, 150.0), limit=st.floats(10.0, 100.0))
 def test_driver_command_is_valid_and_points_the_way_of_the_voltage(torque, speed, limit):
     driver = TorqueDriver(MOTOR, limit)
-    cmd = driver.command(torque, speed)
+    driver.command(torque, speed)
+    cmd = driver.command(torque, speed)  # at a steady wheel speed
     assert cmd.pwm <= round(PWM_MAX * limit / 100) + 1
     lim = MOTOR.k_t_nm_a * MOTOR.current_limit_a
     held = max(-lim, min(lim, torque))  # a demand past the current limit is held at it
@@ -160,7 +161,8 @@ def test_driver_command_is_valid_and_points_the_way_of_the_voltage(torque, speed
 def test_driver_delivers_the_asked_torque_below_the_limits():
     driver = TorqueDriver(MOTOR, 100.0)
     speed = 30.0
-    cmd = driver.command(0.05, speed)
+    driver.command(0.05, speed)
+    cmd = driver.command(0.05, speed)  # at a steady wheel speed
     volts = cmd.pwm / PWM_MAX * MOTOR.supply_v
     torque = MOTOR.k_t_nm_a * (volts - MOTOR.k_e_v_s_rad * speed) / MOTOR.resistance_ohm
     assert torque == pytest.approx(0.05, abs=MOTOR.k_t_nm_a * MOTOR.supply_v / PWM_MAX / MOTOR.resistance_ohm)
