@@ -572,9 +572,11 @@ class LessonBook:
     ``reset(lean_deg)``: the caller passes the session with the caller's rights.
     """
 
-    def __init__(self, lessons: dict[str, Lesson] | None = None, robot=None) -> None:
+    def __init__(self, lessons: dict[str, Lesson] | None = None, robot=None,
+                 base: LabParams | None = None) -> None:
         self.lessons = lessons if lessons is not None else load_lessons()
         self.robot = robot
+        self.base = base or LabParams()  # what a lesson's set-up is laid over
         self.lock = threading.RLock()
         self.progress: dict[str, dict[str, LessonState]] = {}
         self.assigned: str | None = None
@@ -599,15 +601,17 @@ class LessonBook:
 
     # ---- what students do ----------------------------------------------------------
     def start(self, session, name: str) -> LessonState:
-        """Open a lesson: apply its set-up (and its first step's) to the student's bike."""
+        """Open a lesson: the lab's defaults with the lesson's set-up (and its current
+        step's) on the student's bike, so every lesson starts from the same place."""
         lesson = self.get(name)
         st = self.state(session.id, name)
-        patch = dict(lesson.setup.params)
-        if patch:
-            session.update_params(patch)
+        session.update_params(self.setup_params(lesson).model_dump())
         self._enter(session, lesson, st.step)
         self._bump()
         return st
+
+    def setup_params(self, lesson: Lesson) -> LabParams:
+        return apply_patch(self.base, dict(lesson.setup.params))
 
     def _enter(self, session, lesson: Lesson, index: int) -> None:
         step = lesson.steps[index]
@@ -846,7 +850,9 @@ def lesson_book(owner: Any) -> LessonBook:
         with _BOOK_LOCK:
             book = getattr(owner, "_lesson_book", None)
             if book is None:
-                book = LessonBook(robot=getattr(owner, "robot", None))
+                registry = getattr(owner, "registry", None)
+                book = LessonBook(robot=getattr(owner, "robot", None),
+                                  base=getattr(registry, "base_params", None))
                 owner._lesson_book = book
     return book
 

@@ -234,12 +234,12 @@ def assign(body: AssignIn, _: TeacherDep, lab: LabDep):
         book.assign(None)
         return {"assigned": None, "locked": sorted(registry.locked)}
     lesson = _lesson(book, body.name)
+    setup = book.setup_params(lesson).model_dump()
     for s in registry.all():
-        if lesson.setup.params:
-            try:
-                s.update_params(dict(lesson.setup.params))
-            except (ParamError, ValueError) as exc:
-                return JSONResponse(status_code=422, content={"detail": str(exc)})
+        try:
+            s.update_params(setup)
+        except (ParamError, ValueError) as exc:
+            return JSONResponse(status_code=422, content={"detail": str(exc)})
     book.assign(body.name, body.lock)
     if body.lock:
         registry.lock(frozenset(registry.locked) | book.setup_fields(body.name))
