@@ -9,13 +9,21 @@ from __future__ import annotations
 
 import math
 
+REARM_RULE = "safety.rearm_deg must be below safety.tilt_cutoff_deg"
+
+
+def rearm_within_cutoff(rearm_deg: float, cutoff_deg: float) -> bool:
+    """The one rule that crosses the safety's fields: re-arm strictly inside the cut-off
+    (the schema, the simulated firmware and this brain all ask it here)."""
+    return rearm_deg < cutoff_deg
+
 
 class TiltCutoff:
     """``update(lean_rad, dt) -> armed``."""
 
     def __init__(self, cutoff_deg: float, rearm_deg: float, hold_s: float) -> None:
-        if rearm_deg >= cutoff_deg:
-            raise ValueError("rearm_deg must be below cutoff_deg")
+        if not rearm_within_cutoff(rearm_deg, cutoff_deg):
+            raise ValueError(REARM_RULE)
         self.cutoff_rad = math.radians(cutoff_deg)
         self.rearm_rad = math.radians(rearm_deg)
         self.hold_s = hold_s

@@ -19,6 +19,7 @@ from typing import Any, get_args
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from control.params import ControllerParams, EstimatorParams, FirmwareParams, SafetyParams
+from control.safety import REARM_RULE, rearm_within_cutoff
 from sim.params import BikeParams, MotorParams, PhysicsParams, SensorParams, derived
 
 
@@ -49,8 +50,8 @@ class LabParams(BaseModel):
                 f"physics.rate_hz ({self.physics.rate_hz}) must be a whole multiple of "
                 f"controller.rate_hz ({self.controller.rate_hz})"
             )
-        if self.safety.rearm_deg >= self.safety.tilt_cutoff_deg:
-            raise ValueError("safety.rearm_deg must be below safety.tilt_cutoff_deg")
+        if not rearm_within_cutoff(self.safety.rearm_deg, self.safety.tilt_cutoff_deg):
+            raise ValueError(REARM_RULE)
         return self
 
     @property

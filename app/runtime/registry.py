@@ -150,4 +150,4 @@ class SessionRegistry:
             sessions = list(self._sessions.values())
         for s in sessions:
             s.challenge = text
-            s._notify()
+            s.notify()

@@ -186,19 +186,19 @@ class Session:
             calibration = self._apply(command)
             if calibration is not None:
                 self.calibration = calibration
-        self._notify()
+        self.notify()
 
     def pause(self) -> None:
         with self.lock:
             self._apply(Pause())
             self.paused = True
-        self._notify()
+        self.notify()
 
     def resume(self) -> None:
         with self.lock:
             self._apply(Resume())
             self.paused = False
-        self._notify()
+        self.notify()
 
     def single_step(self, periods: int = 1) -> None:
         """While paused, advance exactly ``periods`` control periods."""
@@ -206,14 +206,14 @@ class Session:
         with self.lock:
             self._apply(command)
             self.paused = True
-        self._notify()
+        self.notify()
 
     def set_speed(self, speed: float) -> None:
         command = checked(Speed, speed=speed)
         with self.lock:
             self._apply(command)
             self.speed = command.speed
-        self._notify()
+        self.notify()
 
     def apply_calibration(self, calibration: Calibration) -> None:
         """Give the brain new calibration values (as writing them to EEPROM would)."""
@@ -222,7 +222,7 @@ class Session:
         with self.lock:
             self._apply(SetCalibration(calibration=calibration))
             self.calibration = calibration
-        self._notify()
+        self.notify()
 
     def close(self) -> None:
         """Free the bike where it runs (the registry reaped or removed it)."""
@@ -292,7 +292,7 @@ class Session:
             self._rows.notify_all()
         if self._notify_on_row:
             self._notify_on_row = False
-            self._notify()
+            self.notify()
 
     def put_block(self, rows: np.ndarray) -> None:
         if not len(rows):
@@ -304,7 +304,7 @@ class Session:
             self._rows.notify_all()
         if self._notify_on_row:
             self._notify_on_row = False
-            self._notify()
+            self.notify()
 
     def restart(self, rate_hz: float) -> None:
         with self._rows:
@@ -322,7 +322,7 @@ class Session:
             self.params_version += 1
         if calibration is not None:
             self.calibration = calibration
-        self._notify()
+        self.notify()
 
     # ---- internals ------------------------------------------------------------------------
     @staticmethod
@@ -337,10 +337,11 @@ class Session:
         if new != self.params:
             self.params = new
             self.params_version += 1
-        self._notify()
+        self.notify()
         return new
 
-    def _notify(self) -> None:
+    def notify(self) -> None:
+        """Tell every listener the bike changed (a display re-reads it)."""
         for fn in list(self.listeners):
             try:
                 fn(self)
