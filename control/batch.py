@@ -171,6 +171,7 @@ class BatchBrain:
         self.last_out = np.zeros(n)
         self.prev_count = np.zeros(n)
         self.wheel_speed_rad_s = np.zeros(n)
+        self.drive_prev = np.zeros(n)  # the speed the driver was last given
         self.armed = np.ones(n, dtype=bool)
         self.held_s = np.zeros(n)
         self.torque_nm = np.zeros(n)
@@ -215,9 +216,10 @@ class BatchBrain:
         """control/driver.py's ``TorqueDriver.command`` for every bike."""
         lim = self.torque_limit_nm
         torque = np.clip(torque_nm, -lim, lim)
-        saturated = np.abs(torque_nm) >= lim
-        volts = np.where(saturated, np.where(torque_nm > 0, self.supply, -self.supply),
-                         torque * self.r / self.k_t + self.k_e * wheel_speed_rad_s)
+        # The current bound from the encoder speed extrapolated over the coming period.
+        ahead = 2.0 * wheel_speed_rad_s - self.drive_prev
+        self.drive_prev = np.where(self.armed, wheel_speed_rad_s, self.drive_prev)
+        volts = torque * self.r / self.k_t + self.k_e * ahead
         with np.errstate(divide="ignore", invalid="ignore"):
             duty = np.where(self.supply > 0, np.minimum(np.abs(volts) / self.supply, self.max_duty), 0.0)
         pwm = np.round(duty * PWM_MAX)
@@ -298,7 +300,7 @@ class BatchBrain:
                     self.saturated = np.where(off, keep[2], self.saturated)
                     self.last_out = np.where(off, keep[3], self.last_out)
             self.torque_nm = np.where(self.armed, tau, self.torque_nm)
-            in1, in2, pwm = self.torque_to_pins(tau, wheel)
+            in1, in2, pwm = self.torque_to_pins(tau, raw)
         stop_pwm = np.where(self.brake, float(PWM_MAX), 0.0)
         a = self.armed
         return (np.where(a, in1, 0), np.where(a, in2, 0), np.where(a, pwm, stop_pwm))

@@ -167,6 +167,6 @@ class Brain:
                 self.controller.reset()
             self.command = BRAKE if self.config.stop_mode == "brake" else COAST
             return self.command
-        est = Estimate(self.lean_rad, self.lean_rate_rad_s, self.wheel_speed_rad_s)
+        est = Estimate(self.lean_rad, self.lean_rate_rad_s, self.wheel_speed_rad_s, raw_speed)
         self.command = self.controller.update(est, dt)
         return self.command

@@ -34,6 +34,13 @@ class Estimate:
     lean_rad: float
     lean_rate_rad_s: float
     wheel_speed_rad_s: float
+    # The last period's encoder speed, unfiltered: the back-EMF the driver's current bound
+    # works from (the filtered speed lags a spinning-up wheel; see control/driver.py).
+    wheel_speed_raw_rad_s: float | None = None
+
+
+def _bound_speed(est: Estimate) -> float:
+    return est.wheel_speed_rad_s if est.wheel_speed_raw_rad_s is None else est.wheel_speed_raw_rad_s
 
 
 class Off:
@@ -107,7 +114,7 @@ class PidLean:
         tau = self.pid.update(est.lean_rad, dt, est.lean_rate_rad_s,
                               feedforward=self.kw * est.wheel_speed_rad_s)
         self.torque_nm = tau
-        return self.driver.command(tau, est.wheel_speed_rad_s)
+        return self.driver.command(tau, _bound_speed(est))
 
     def reset(self) -> None:
         self.pid.reset()
@@ -128,7 +135,7 @@ class StateFeedback:
         k1, k2, k3 = self.gains
         tau = k1 * est.lean_rad + k2 * est.lean_rate_rad_s + k3 * est.wheel_speed_rad_s
         self.torque_nm = tau
-        return self.driver.command(tau, est.wheel_speed_rad_s)
+        return self.driver.command(tau, _bound_speed(est))
 
     def reset(self) -> None:
         self.torque_nm = 0.0

@@ -23,8 +23,9 @@ The motor and bridge (``bridge_torque``, the one place the law lives)
     | brake              | in1 = in2, pwm > 0   | −d·k_e·ω/R                       |
     | forward / reverse  | in1 ≠ in2, pwm > 0   | (±d·V_supply − k_e·ω)/R          |
 
-    then i is clamped to ±current_limit_a, τ = k_t·i − b·ω, ω the wheel's speed relative
-    to the frame, d = pwm/255, V_supply = max(V_batt − V_drop, 0): as sim/motor.py.
+    with no clamp (the L298 has no current limit; the brain bounds the duty), τ = k_t·i −
+    b·ω, ω the wheel's speed relative to the frame, d = pwm/255,
+    V_supply = max(V_batt − V_drop, 0): as sim/motor.py.
 
 State (arrays of shape (N,))
     | name                 | meaning                                    | unit   |
@@ -127,8 +128,6 @@ def bridge_torque(in1: np.ndarray, in2: np.ndarray, pwm: np.ndarray, rel_speed_r
     drive_v = np.where(in1 > 0, body.supply_v, -body.supply_v) * duty
     current = np.where(in1 == in2, -duty * ke_w, drive_v - ke_w) / body.resistance_ohm
     current = np.where(duty > 0.0, current, 0.0)
-    lim = body.current_limit_a
-    current = np.clip(current, -lim, lim)
     torque = body.k_t_nm_a * current - body.viscous_friction_nm_s_rad * rel_speed_rad_s
     return torque, current
 

@@ -73,6 +73,7 @@ void Brain::reset() {
   wheel_lp_.reset();
   have_lean_ = have_count_ = false;
   prev_count_ = 0;
+  drive_prev_speed_ = 0.0f;
   lean_rad = lean_rate_rad_s = wheel_speed_rad_s = torque_nm = 0.0f;
   accel_g[0] = accel_g[1] = 0.0f;
   accel_g[2] = 1.0f;
@@ -123,12 +124,15 @@ BridgeCommand Brain::drive(float torque, float wheel_speed) {
   float supply = v_[P_MOTOR_BATTERY_V] - v_[P_MOTOR_L298_DROP_V];
   if (supply < 0.0f) supply = 0.0f;
   // The L298 has no current limit: the torque is clamped to ±k_t·I_max, so the voltage
-  // stays within I_max·R of the measured wheel's back-EMF, |V − k_e·ω| ≤ I_max·R, in drive
-  // and in brake (control/driver.py).
+  // stays within I_max·R of the wheel's back-EMF, |V − k_e·ω| ≤ I_max·R, in drive and in
+  // brake, ω being the last period's encoder speed extrapolated over the period to come
+  // (control/driver.py).
   float lim = kt * v_[P_MOTOR_CURRENT_LIMIT_A];
   if (torque > lim) torque = lim;
   if (torque < -lim) torque = -lim;
-  float volts = torque * r / kt + ke * wheel_speed;
+  float ahead = 2.0f * wheel_speed - drive_prev_speed_;
+  drive_prev_speed_ = wheel_speed;
+  float volts = torque * r / kt + ke * ahead;
   float max_duty = v_[P_CONTROLLER_OUTPUT_LIMIT_PCT] / 100.0f;
   float duty = supply > 0.0f ? fabsf(volts) / supply : 0.0f;
   if (duty > max_duty) duty = max_duty;
@@ -186,7 +190,7 @@ BridgeCommand Brain::update(const RawSample& s, float dt) {
     float ff = kind == CONTROLLER_KIND_PID_WHEEL ? v_[P_CONTROLLER_KW_NM_S_RAD] * wheel_speed_rad_s : 0.0f;
     float tau = pid_.update(lean_rad, lean_rate_rad_s, ff, dt, v_, lim);
     torque_nm = tau;
-    command = drive(tau, wheel_speed_rad_s);
+    command = drive(tau, raw_speed);  // the bound works from the unfiltered speed
   }
   return command;
 }

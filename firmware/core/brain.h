@@ -80,6 +80,7 @@ class Brain {
   LowPass lp_[3], wheel_lp_;
   bool have_lean_, have_count_;
   int32_t prev_count_;
+  float drive_prev_speed_;  // the speed drive() was last given
   uint8_t est_kind_, ctl_kind_;
   Pid pid_;
   TiltCutoff cut_;
