@@ -5,6 +5,7 @@
     bikelab params     the whole parameter set and the derived quantities, as JSON
     bikelab fakebot    the simulated robot behind the serial protocol
     bikelab sweep      a map of a metric over one or two parameters (batch simulator)
+    bikelab pil        the firmware's own binary on an emulated board, against the simulated bike
 
 A bad flag or value gets a one-line message on stderr and exit status 2.
 """
@@ -116,7 +117,34 @@ def build_parser() -> argparse.ArgumentParser:
     from app.cli_sweep import add_sweep_parser
 
     add_sweep_parser(sub, UsageError, _finite, _push, _params)
+    pil = _pil_cli()
+    if pil is not None:
+        q = sub.add_parser("pil", help="the firmware's own binary on an emulated ATmega32U4, "
+                           "balancing the simulated bike (docs/firmware.md)")
+        pil.configure_parser(q, _finite, _push)
+        q.set_defaults(func=cmd_pil)
     return ap
+
+
+def _pil_cli():
+    """firmware/pil/cli.py, loaded by path (firmware/ ships with the source tree only)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "firmware" / "pil" / "cli.py"
+    if not path.exists():
+        return None
+    name = "bikelab_pil_cli"
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return sys.modules[name]
+
+
+def cmd_pil(args: argparse.Namespace) -> int:
+    return _pil_cli().run_from_args(args, _params(args.set), UsageError)
 
 
 def _params(assignments: Sequence[str], extra: Sequence[str] = ()) -> LabParams:

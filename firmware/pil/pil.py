@@ -127,7 +127,7 @@ class PilBike:
 
     def __init__(self, params: LabParams | None = None, seed: int = 0, lean_deg: float = 0.0,
                  eeprom: bytes | None = None, telemetry_hz: float = 100.0,
-                 elf: Path | None = None) -> None:
+                 elf: Path | None = None, keep_raw: bool = False) -> None:
         import numpy as np
 
         self.params = p = params or LabParams()
@@ -149,6 +149,8 @@ class PilBike:
         self.budget = Budget()
         self.parser = proto.LineParser()
         self.ready_banners = 0
+        self.keep_raw = keep_raw  # keep the bytes as sent, for a link (take_raw)
+        self._raw = bytearray()
         self._seq = 0
         self._wall = 0.0
         self._sim = 0.0
@@ -163,9 +165,10 @@ class PilBike:
         self.board.set_eeprom(eeprom)
         self.boot()
         for name, text in settings:
-            self.request("SET", name, text)
+            self.request("SET", name, text, held=True)
         if telemetry_hz:
-            self.request("TEL", telemetry_hz)
+            self.request("TEL", telemetry_hz, held=True)
+        self.release()
 
     # --- the link -------------------------------------------------------------------------
 
@@ -193,6 +196,8 @@ class PilBike:
         data = self.board.read()
         if not data:
             return
+        if self.keep_raw:
+            self._raw += data
         for frame in self.parser.feed(data):
             if frame.verb == "TEL":
                 a = frame.args
@@ -209,6 +214,12 @@ class PilBike:
                 if frame.verb == "READY":
                     self.ready_banners += 1
                 self.replies.append(frame)
+
+    def take_raw(self) -> bytes:
+        """The bytes the firmware sent since the last call (with keep_raw)."""
+        out = bytes(self._raw)
+        self._raw.clear()
+        return out
 
     # --- time -----------------------------------------------------------------------------
 
@@ -270,16 +281,31 @@ class PilBike:
         else:
             raise PilError(f"no READY within {BOOT_LIMIT_S} s of emulated boot")
         self.boot_s = self.held_s
+
+    def release(self) -> None:
+        """Let go of the bike: lock-step from here, the body's time from 0."""
         self.budget = Budget()
+        self.board.work()
         self.released = True
 
-    def power_cycle(self) -> None:
+    def power_cycle(self, release: bool = True) -> None:
         """Reset the AVR (the EEPROM keeps its bytes) and boot again, held still."""
         self.board.power_cycle()
         self.parser = proto.LineParser()
         self._seq = 0
         self._last = (None, None, None)
         self.boot()
+        if release:
+            self.release()
+
+    def hold(self, ms: int) -> list:
+        """The bike held still by hand (at lean0_deg) while the board runs ``ms`` ms; the
+        bridge pins at the end of each ms."""
+        out = []
+        for _ in range(ms):
+            self._tick_ms(held=True)
+            out.append(self.board.pins())
+        return out
 
     def jig(self, position: str, samples_s: float = 0.6) -> list[proto.Frame]:
         """The board held in one of the six jig positions while CAL ACC averages."""

@@ -1,0 +1,226 @@
+"""``bikelab pil``: the firmware's binary on the emulated board, against the simulated body.
+
+    bikelab pil [--duration S] [--lean0-deg D] [--push T:J] [--set N=V] [--seed N] [--csv F]
+        headless, as fast as the emulator goes: the same JSON summary and CSV as
+        `bikelab simulate`, plus a "pil" entry (emulator speed, cycle budget, boot time)
+    bikelab pil --pty | --tcp PORT [--eeprom FILE]
+        the emulated robot on a pseudo-terminal or a TCP port, paced in real time: connect
+        `bikelab serve` (robot link) or any host to the path or socket://127.0.0.1:PORT
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import socket
+import sys
+import time
+import tty
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+
+
+def _pil():
+    """firmware/pil/pil.py, loaded by path (firmware/ is not an installed package)."""
+    import importlib.util
+
+    name = "bikelab_pil"
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, HERE / "pil.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def configure_parser(p: argparse.ArgumentParser, finite, push) -> argparse.ArgumentParser:
+    p.add_argument("--duration", type=finite(float, 0.005, 3600.0), default=10.0, metavar="S",
+                   help="simulated seconds (default 10)")
+    p.add_argument("--lean0-deg", type=finite(float, -89.0, 89.0), default=3.0, metavar="D",
+                   help="starting lean in degrees, positive to the left (default 3)")
+    p.add_argument("--push", type=push, action="append", default=[], metavar="T:IMPULSE_NS",
+                   help="a shove at time T of IMPULSE N·s at the axle, sign = direction")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="any parameter by its dotted name (repeatable); the firmware's own are "
+                   "sent to it with SET")
+    p.add_argument("--seed", type=finite(int, 0, 2**31 - 1), default=0,
+                   help="random seed for sensor noise (default 0)")
+    p.add_argument("--csv", metavar="FILE", help="write one row per control period")
+    link = p.add_mutually_exclusive_group()
+    link.add_argument("--pty", action="store_true",
+                      help="serve the emulated robot on a pseudo-terminal, in real time")
+    link.add_argument("--tcp", type=finite(int, 0, 65535), metavar="PORT",
+                      help="serve the emulated robot on TCP PORT (0 = any free), in real time")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind with --tcp")
+    p.add_argument("--eeprom", type=Path, metavar="FILE",
+                   help="the robot's EEPROM image (1024 bytes), read at start and written "
+                   "after each control period that changed it")
+    return p
+
+
+def run_from_args(args: argparse.Namespace, params, usage_error) -> int:
+    pil = _pil()
+    image = None
+    if args.eeprom and args.eeprom.exists():
+        image = args.eeprom.read_bytes()
+        if len(image) != 1024:
+            raise usage_error(f"bikelab pil: {args.eeprom} is {len(image)} bytes, not an "
+                              "EEPROM image of 1024")
+    try:
+        serving = args.pty or args.tcp is not None
+        bike = pil.PilBike(params, seed=args.seed, lean_deg=args.lean0_deg, eeprom=image,
+                           telemetry_hz=0 if serving else 100.0, keep_raw=serving)
+    except pil.PilError as exc:
+        raise usage_error(f"bikelab pil: {exc}") from None
+    try:
+        if args.pty or args.tcp is not None:
+            return _serve(bike, args, pil, usage_error)
+        return _headless(bike, args, usage_error)
+    finally:
+        bike.close()
+
+
+def _headless(bike, args, usage_error) -> int:
+    from app.core.row import Row, csv_header, csv_line
+    from app.core.simbike import run
+
+    handle = None
+    on_record = None
+    if args.csv:
+        try:
+            handle = open(args.csv, "w", newline="")  # noqa: SIM115 - closed below
+        except OSError as exc:
+            raise usage_error(f"bikelab pil: cannot write {args.csv}: {exc.strerror}") from None
+        handle.write(csv_header())
+
+        def on_record(row: Row) -> None:
+            handle.write(csv_line(row.values()))
+    try:
+        summary = run(bike, args.duration, args.push, on_record=on_record)
+    finally:
+        if handle:
+            handle.close()
+    out = summary.as_dict()
+    out["pil"] = {
+        "elf": str(bike.elf),
+        "speed_sim_s_per_wall_s": round(bike.speed, 3),
+        "boot_s": round(bike.boot_s, 3),
+        "cycle_budget": bike.budget.summary(),
+        "events": [f"{t:.3f} {e}" for t, e in bike.events],
+    }
+    print(json.dumps(out, indent=2))
+    return 0
+
+
+class _Pty:
+    def __init__(self) -> None:
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)
+        os.set_blocking(self.master, False)
+        self.url = os.ttyname(self.slave)
+
+    def read(self) -> bytes:
+        try:
+            return os.read(self.master, 4096)
+        except (BlockingIOError, OSError):
+            return b""
+
+    def write(self, data: bytes) -> None:
+        with contextlib.suppress(BlockingIOError, OSError):
+            os.write(self.master, data)
+
+    def close(self) -> None:
+        for fd in (self.master, self.slave):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+
+class _Tcp:
+    def __init__(self, host: str, port: int) -> None:
+        self.server = socket.create_server((host, port))
+        self.server.setblocking(False)
+        self.url = f"socket://{host}:{self.server.getsockname()[1]}"
+        self.client: socket.socket | None = None
+
+    def read(self) -> bytes:
+        with contextlib.suppress(BlockingIOError):
+            conn, _ = self.server.accept()
+            if self.client:
+                self.client.close()
+            conn.setblocking(False)
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self.client = conn
+        if self.client is None:
+            return b""
+        try:
+            data = self.client.recv(4096)
+        except BlockingIOError:
+            return b""
+        except OSError:
+            data = b""
+        if not data:
+            self.client.close()
+            self.client = None
+        return data
+
+    def write(self, data: bytes) -> None:
+        if self.client is not None:
+            with contextlib.suppress(BlockingIOError, OSError):
+                self.client.sendall(data)
+
+    def close(self) -> None:
+        if self.client:
+            self.client.close()
+        self.server.close()
+
+
+RESTAND_AFTER_S = 2.0
+
+
+def _serve(bike, args, pil, usage_error) -> int:
+    try:
+        link = _Pty() if args.pty else _Tcp(args.host, args.tcp)
+    except OSError as exc:
+        raise usage_error(f"bikelab pil: cannot open the port: {exc.strerror or exc}") from None
+    saved = bike.board.eeprom()
+    print(f"pil: serving the emulated robot on {link.url}", flush=True)
+    fallen_since: list[float | None] = [None]
+
+    def period() -> bool:
+        nonlocal saved
+        data = link.read()
+        if data:
+            bike.board.write(data)
+        out = bike.take_raw()
+        if out:
+            link.write(out)
+        plant = bike.plant
+        if plant.world.fallen:
+            if fallen_since[0] is None:
+                fallen_since[0] = plant.t_s
+            elif plant.t_s - fallen_since[0] > RESTAND_AFTER_S:
+                plant.reset(0.0)  # someone stands it up again
+                fallen_since[0] = None
+        if args.eeprom:
+            image = bike.board.eeprom()
+            if image != saved:
+                tmp = args.eeprom.with_suffix(".tmp")
+                tmp.write_bytes(image)
+                tmp.replace(args.eeprom)
+                saved = image
+        return True
+
+    if args.eeprom and not args.eeprom.exists():
+        args.eeprom.write_bytes(saved)
+    try:
+        pil.real_time(bike, period)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        link.close()
+        time.sleep(0)
+    return 0
