@@ -5,6 +5,8 @@
 - ``docs/<page>.md#anchor`` names a heading of that page (GitHub's anchor for it).
 - Nothing cites the physics notes the project was started from, which are not in the
   repository; docs/physics.md is the project's own account.
+- docs/architecture.md names every module of app/ (by its path, or by its name on the
+  line of its folder), so its map of app/ stays whole.
 """
 
 from __future__ import annotations
@@ -92,3 +94,20 @@ def test_nothing_cites_notes_outside_the_repository():
             for n, line in enumerate(p.read_text(encoding="utf-8", errors="replace").splitlines(), 1)
             if OUTSIDE in line]
     assert not hits, f"{OUTSIDE} is not in the repository; cite docs/physics.md:\n" + "\n".join(hits)
+
+
+def test_the_architecture_page_names_every_module_of_app():
+    page = (ROOT / "docs/architecture.md").read_text(encoding="utf-8")
+    lines = page.splitlines()
+
+    def named(path: Path) -> bool:
+        rel = str(path.relative_to(ROOT))
+        if rel in page:
+            return True
+        folder = str(path.parent.relative_to(ROOT)) + "/"
+        return any(f"`{folder}`" in line and f"`{path.stem}`" in line for line in lines)
+
+    modules = sorted(p for p in (ROOT / "app").rglob("*.py")
+                     if p.name != "__init__.py" or p.stat().st_size > 0)
+    missing = [str(p.relative_to(ROOT)) for p in modules if not named(p)]
+    assert not missing, "modules of app/ that docs/architecture.md does not name:\n" + "\n".join(missing)
