@@ -322,7 +322,7 @@ class PhysicsParams(Section):
 
     rate_hz: int = Field(
         1000, ge=1000, le=10000,
-        description="Physics steps per simulated second; 1 kHz keeps a fall within 0.04%.",
+        description="Physics steps per simulated second; at 1 kHz a fall's timing is 0.2% off.",
         json_schema_extra={"unit": "Hz", "step": 100,
                            "label": "Physics rate"},
     )
