@@ -32,10 +32,13 @@ RUN python3 -m venv /opt/bikelab \
 FROM base
 COPY --from=build /opt/bikelab /opt/bikelab
 RUN useradd --system --no-create-home --home-dir /nonexistent bikelab \
- && /opt/bikelab/bin/python -c "import app.web.main"
+ && /opt/bikelab/bin/python -c "import app.web.serving"
+# Port forwarding can make every client appear as 127.0.0.1 (rootless Podman,
+# --network host): in the container, loopback is a student like any other.
 ENV PATH=/opt/bikelab/bin:$PATH \
     BIKELAB_HOST=0.0.0.0 \
-    BIKELAB_PORT=8000
+    BIKELAB_PORT=8000 \
+    BIKELAB_TRUST_LOOPBACK=false
 USER bikelab
 EXPOSE 8000
 HEALTHCHECK --interval=30s --timeout=5s --start-period=30s --retries=3 \

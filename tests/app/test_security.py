@@ -1,0 +1,447 @@
+"""The classroom server against other web pages, forged hosts and greedy clients.
+
+Each test is one hole of the security review, tried against a real uvicorn on 127.0.0.1
+as a hostile page or a student with a script would; loopback is untrusted where the case
+needs a network client.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import re
+import subprocess
+import sys
+import time
+from contextlib import closing
+from pathlib import Path
+
+import httpx
+import pytest
+from conftest import wait_for
+from labclient import LabProbe, close_of, open_socket, student, teacher
+from websockets.exceptions import ConnectionClosed
+
+from app.web.settings import Settings, SettingsError
+
+TOKEN = "Vx3-kQ8pL_m2ZtR7wN5cYb4H"
+EVIL = "http://evil.example"
+KP = "controller.kp_nm_rad"
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="module")
+def shared_default(server_factory):
+    """The quick start: shared mode, loopback trusted (the teacher sits at the host)."""
+    return server_factory(token=TOKEN)
+
+
+@pytest.fixture(scope="module")
+def classroom(server_factory):
+    return server_factory(mode="per_student", token=TOKEN, trust_loopback=False,
+                          max_sessions=30, max_bikes_per_client=30, max_sockets_per_client=40)
+
+
+def gui_control(probe, label: str) -> dict:
+    for m in probe.snapshot():
+        if m["type"].startswith("Gui") and str(m.get("props", {}).get("label", "")).startswith(label):
+            return m
+    raise KeyError(label)
+
+
+def kp_of(srv, session_id: str = "main") -> float:
+    return srv.lab.registry.get(session_id).params.controller.kp_nm_rad
+
+
+# ---- 1. WebSockets check the Origin -----------------------------------------------------
+@pytest.mark.parametrize("path", ["/lab", "/api/telemetry"])
+def test_a_foreign_origin_websocket_is_closed_with_1008_and_a_reason(shared_default, path):
+    ws = open_socket(shared_default, path, origin=EVIL)
+    code, reason = close_of(ws)
+    assert code == 1008 and "cross-origin" in reason
+
+
+def test_a_foreign_page_cannot_drive_the_shared_bike_through_the_relay(shared_default):
+    before = kp_of(shared_default)
+    with pytest.raises((ConnectionClosed, KeyError, AssertionError)):
+        probe = LabProbe(shared_default, "/lab", origin=EVIL)
+        kp = probe.wait_for(lambda _: _try(lambda: gui_control(probe, "Lean gain Kp")), timeout=3)
+        probe.set_value(kp["uuid"], 1.1)
+    time.sleep(0.3)
+    assert kp_of(shared_default) == before
+
+
+def test_the_origin_check_knows_the_scheme(shared_default):
+    https_origin = shared_default.url.replace("http://", "https://")
+    code, _ = close_of(open_socket(shared_default, "/api/telemetry", origin=https_origin))
+    assert code == 1008
+    r = httpx.post(shared_default.url + "/api/push", json={"impulse_ns": 0.0},
+                   headers={"Origin": https_origin})
+    assert r.status_code == 403
+    ok = open_socket(shared_default, "/api/telemetry", origin=shared_default.url)
+    assert "t_s" in ok.recv(timeout=5)
+    ok.close()
+
+
+def _try(fn):
+    try:
+        return fn()
+    except KeyError:
+        return None
+
+
+# ---- 2. Host allow-list (DNS rebinding) ----------------------------------------------------
+def test_a_forged_host_gets_nothing(shared_default):
+    port = shared_default.port
+    evil = f"rebind.evil.example:{port}"
+    headers = {"Host": evil, "Origin": f"http://{evil}"}
+    before = kp_of(shared_default)
+    for method, path, body in [("PATCH", "/api/params", {"controller": {"kp_nm_rad": 1.3}}),
+                               ("POST", "/api/teacher/lock", {"fields": [KP]}),
+                               ("POST", "/api/robot/connect", {"url": "socket://127.0.0.1:9"}),
+                               ("GET", "/api/state", None)]:
+        r = httpx.request(method, shared_default.url + path, json=body, headers=headers)
+        assert r.status_code == 400 and "host" in r.json()["detail"], path
+    assert kp_of(shared_default) == before and not shared_default.lab.registry.locked
+    code, reason = close_of(open_socket(shared_default, "/lab", host=evil))
+    assert code == 1008 and "host" in reason
+
+
+def test_localhost_names_addresses_and_listed_names_are_allowed(server_factory):
+    srv = server_factory(token=TOKEN, allowed_hosts="bikelab.school.test")
+    for host in (f"127.0.0.1:{srv.port}", f"localhost:{srv.port}", f"bikelab.school.test:{srv.port}",
+                 "BikeLab.School.Test"):
+        assert httpx.get(srv.url + "/api/state", headers={"Host": host}).status_code == 200, host
+    assert httpx.get(srv.url + "/api/state", headers={"Host": "other.school.test"}).status_code == 400
+
+
+# ---- 3. Nobody fills the lab without a browser that keeps the cookie -----------------------
+def test_requests_without_the_cookie_create_no_bike(classroom):
+    registry = classroom.lab.registry
+    n = len(registry)
+    for _ in range(40):  # cookie-less loads of the lab page, as a cross-site <img> does
+        assert httpx.get(classroom.url + "/lab/").status_code == 200
+    assert httpx.post(classroom.url + "/api/push", json={"impulse_ns": "x"}).status_code == 422
+    httpx.get(classroom.url + "/lab/?session=nope")
+    for path in ("/api/telemetry", "/lab"):
+        ws = open_socket(classroom, path)
+        if path == "/lab":
+            code, reason = close_of(ws)
+            assert code == 1008 and "seat" in reason
+        else:
+            ws.recv(timeout=5)
+            ws.close()
+    assert len(registry) == n
+
+
+def test_bikes_are_capped_per_address_and_the_cap_counts_students(server_factory):
+    srv = server_factory(mode="per_student", token=TOKEN, trust_loopback=False,
+                         max_sessions=5, max_bikes_per_client=2)
+    a, b = student(srv), student(srv)
+    third = httpx.Client(base_url=srv.url, timeout=10)  # the same address
+    page = third.get("/lab/")
+    assert page.status_code == 503 and "address" in page.text
+    code, reason = close_of(open_socket(srv, "/lab", third))
+    assert code == 1013 and "address" in reason
+    # A cap of 5 means five students (the shared bike is not one of them).
+    srv.lab.seats.max_per_address = 10
+    others = [student(srv) for _ in range(3)]
+    assert srv.lab.seats.count() == 5
+    late = httpx.Client(base_url=srv.url, timeout=10)
+    assert late.get("/lab/").status_code == 503
+    for c in (a, b, third, late, *others):
+        c.close()
+
+
+# ---- 4. A student's bike and cookie live while they use them ------------------------------
+def test_the_seat_cookie_is_renewed_and_an_active_bike_outlives_the_idle_timeout(server_factory):
+    srv = server_factory(mode="per_student", token=TOKEN, trust_loopback=False, idle_timeout_s=10)
+    active, idle = student(srv), student(srv)
+    active_id = active.get("/api/state").json()["session_id"]
+    idle_id = idle.get("/api/state").json()["session_id"]
+    r = active.get("/api/state")
+    assert re.search(r"bikelab_seat=[^;]+;.*Max-Age=\d{4,}", r.headers["set-cookie"])
+    t_end = time.monotonic() + 14
+    while time.monotonic() < t_end:
+        assert active.get("/api/state").json()["session_id"] == active_id
+        time.sleep(1.0)
+    ids = {s.id for s in srv.lab.registry.all()}
+    assert active_id in ids and idle_id not in ids
+
+
+# ---- 5. The public id grants nothing; the projector is read-only --------------------------
+def test_the_public_id_is_not_the_key(classroom):
+    a = student(classroom)
+    secret = a.cookies.get("bikelab_seat")
+    public = a.get("/api/state").json()["session_id"]
+    assert len(secret) >= 22 and secret != public and public not in secret  # ≥ 128 bits
+    kp = kp_of(classroom, public)
+    with httpx.Client(base_url=classroom.url, timeout=10, cookies={"bikelab_seat": public}) as thief:
+        r = thief.patch("/api/params", json={"controller": {"kp_nm_rad": 0.7}})
+        assert r.status_code == 403
+    with closing(teacher(classroom, TOKEN)) as t:
+        rows = t.get("/api/teacher/sessions").json()
+        assert all(secret not in str(row) for row in rows)
+    assert kp_of(classroom, public) == kp
+    a.close()
+
+
+def test_the_projector_view_is_read_only_unless_the_teacher_is_signed_in(classroom):
+    a = student(classroom)
+    public = a.get("/api/state").json()["session_id"]
+    kp = kp_of(classroom, public)
+    other = student(classroom)
+    probe = LabProbe(classroom, f"/lab?session={public}", other)
+    try:
+        ctl = probe.wait_for(lambda _: _try(lambda: gui_control(probe, "Lean gain Kp")))
+        probe.set_value(ctl["uuid"], round(kp + 0.4, 2))
+        time.sleep(0.5)
+        assert kp_of(classroom, public) == kp
+    finally:
+        probe.close()
+    with closing(teacher(classroom, TOKEN)) as t:
+        probe = LabProbe(classroom, f"/lab?session={public}", t)
+        try:
+            ctl = probe.wait_for(lambda _: _try(lambda: gui_control(probe, "Lean gain Kp")))
+            probe.set_value(ctl["uuid"], round(kp + 0.4, 2))
+            assert wait_for(lambda: kp_of(classroom, public) == round(kp + 0.4, 2))
+        finally:
+            probe.close()
+    a.close()
+    other.close()
+
+
+# ---- 6. The Docker image does not trust loopback -------------------------------------------
+def test_the_docker_image_sets_loopback_untrusted_and_that_makes_loopback_a_student(server_factory):
+    dockerfile = (ROOT / "Dockerfile").read_text()
+    assert re.search(r"BIKELAB_TRUST_LOOPBACK=false", dockerfile)
+    old = os.environ.get("BIKELAB_TRUST_LOOPBACK")
+    os.environ["BIKELAB_TRUST_LOOPBACK"] = "false"
+    try:
+        assert Settings().trust_loopback is False
+    finally:
+        if old is None:
+            os.environ.pop("BIKELAB_TRUST_LOOPBACK")
+        else:
+            os.environ["BIKELAB_TRUST_LOOPBACK"] = old
+    srv = server_factory(token=TOKEN, trust_loopback=False)  # as the image runs
+    r = httpx.patch(srv.url + "/api/params", json={"controller": {"kp_nm_rad": 1.0}})
+    assert r.status_code == 403
+    assert httpx.get(srv.url + "/api/teacher/sessions").status_code == 401
+
+
+# ---- 7. Sockets per client ------------------------------------------------------------------
+def test_sockets_are_capped_per_client_address(server_factory):
+    srv = server_factory(token=TOKEN, max_sockets_per_client=5)
+    socks = [open_socket(srv, "/api/telemetry?hz=1") for _ in range(5)]
+    for s in socks:
+        s.recv(timeout=5)
+    code, reason = close_of(open_socket(srv, "/api/telemetry?hz=1"))
+    assert code == 1013 and "too many" in reason
+    socks.pop().close()
+
+    def reopen():
+        ws = open_socket(srv, "/api/telemetry?hz=1")
+        try:
+            ws.recv(timeout=5)
+            return ws
+        except ConnectionClosed:
+            return None
+
+    again = wait_for(reopen, timeout_s=5, what="a socket freed by closing one", every_s=0.3)
+    for s in (*socks, again):
+        s.close()
+
+
+# ---- 8. Size limits -----------------------------------------------------------------------------
+def test_large_bodies_are_refused_unread(shared_default):
+    big = b'{"controller": {"kp_nm_rad": 1.0, "x": "' + b"a" * (8 * 1024 * 1024) + b'"}}'
+    t0 = time.monotonic()
+    r = httpx.patch(shared_default.url + "/api/params", content=big,
+                    headers={"content-type": "application/json"}, timeout=30)
+    assert r.status_code == 413 and time.monotonic() - t0 < 2.0
+
+    def chunks():
+        for _ in range(20):
+            yield b"a" * (128 * 1024)
+
+    r = httpx.post(shared_default.url + "/api/preset", content=chunks(),
+                   headers={"content-type": "application/json"}, timeout=30)
+    assert r.status_code == 413
+
+
+def test_websocket_frames_are_limited(shared_default):
+    ws = open_socket(shared_default, "/api/telemetry")
+    ws.recv(timeout=5)
+    ws.send(b"x" * 4096)
+    code, _ = close_of(ws)
+    assert code == 1009
+    relay = open_socket(shared_default, "/lab")
+    relay.recv(timeout=10)
+    relay.send(b"\x00" * (2 * 1024 * 1024))
+    code, _ = close_of(relay)
+    assert code in (1003, 1009)
+
+
+# ---- 9. Token strength by entropy ----------------------------------------------------------------
+@pytest.mark.parametrize("token", ["x", "password1234", "aaaaaaaaaaaa", "abcdefghijklmnop",
+                                   "changeme-changeme"])
+def test_weak_tokens_are_refused_wherever_the_token_is_the_guard(token):
+    with pytest.raises(SettingsError, match="weak"):
+        Settings(host="0.0.0.0", token=token).checked()
+    with pytest.raises(SettingsError, match="weak"):  # the reverse-proxy case
+        Settings(host="127.0.0.1", trust_loopback=False, token=token).checked()
+
+
+def test_a_random_token_passes_and_serve_refuses_a_weak_one_in_one_line():
+    Settings(host="0.0.0.0", token=TOKEN).checked()
+    env = dict(os.environ, BIKELAB_TOKEN="x", BIKELAB_TRUST_LOOPBACK="false")
+    r = subprocess.run([sys.executable, "-m", "app.cli", "serve", "--port", "1"], env=env,
+                       capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert r.returncode == 2 and "weak" in r.stderr and "Traceback" not in r.stderr
+
+
+# ---- 10. viser's own port serves the relay only -------------------------------------------------
+@pytest.mark.parametrize("path", ["", "/s/main/op"])
+def test_a_direct_connection_to_vipers_port_is_refused(shared_default, path):
+    from viser_client import Probe
+
+    before = kp_of(shared_default)
+    probe = Probe(f"ws://127.0.0.1:{shared_default.lab.viser_port}{path}")
+    try:
+        wait_for(lambda: probe.ws.close_code is not None, timeout_s=10, what="viser to close it")
+        assert probe.ws.close_code == 1008 and "web server" in probe.ws.close_reason
+        for m in probe.snapshot():  # whatever it was shown before the close, it could not act
+            if m["type"].startswith("Gui") and "Lean gain Kp" in str(m.get("props", {})):
+                with pytest.raises(ConnectionClosed):
+                    probe.set_value(m["uuid"], 1.7)
+        assert kp_of(shared_default) == before
+    finally:
+        probe.close()
+
+
+# ---- 11. Sign-in is rate limited -------------------------------------------------------------------
+def test_sign_in_is_rate_limited(server_factory):
+    srv = server_factory(mode="per_student", token=TOKEN, trust_loopback=False)
+    url = srv.url + "/api/teacher/login"
+    codes = [httpx.post(url, json={"token": f"guess-{i}"}).status_code for i in range(8)]
+    assert codes[:5] == [403] * 5 and set(codes[5:]) == {429}
+    r = httpx.post(url, json={"token": TOKEN})
+    assert r.status_code == 429 and int(r.headers["retry-after"]) > 0
+
+
+# ---- 12. Strict types -----------------------------------------------------------------------------
+@pytest.mark.parametrize(("path", "body"), [
+    ("/api/push", {"impulse_ns": True}),
+    ("/api/push", {"impulse_ns": "0.1"}),
+    ("/api/params", {"controller": {"kp_nm_rad": "1.5"}}),
+    ("/api/params", {"controller": {"kp_nm_rad": True}}),
+    ("/api/speed", {"speed": "1"}),
+    ("/api/step", {"periods": 2.0}),
+])
+def test_bodies_are_strictly_typed(shared_default, path, body):
+    with httpx.Client(base_url=shared_default.url, timeout=10) as c:
+        before = c.get("/api/params").json()
+        method = "PATCH" if path == "/api/params" else "POST"
+        r = c.request(method, path, json=body)
+        assert r.status_code == 422, r.text
+        assert c.get("/api/params").json() == before
+        assert c.get("/api/state").json()["push_force_n"] == 0.0
+
+
+# ---- 13. A reaped bike's telemetry socket is told -------------------------------------------------
+def test_a_reaped_bikes_telemetry_socket_is_closed_with_a_reason(classroom):
+    a = student(classroom)
+    sid = a.get("/api/state").json()["session_id"]
+    ws = open_socket(classroom, "/api/telemetry?hz=10", a)
+    assert sid in ws.recv(timeout=5)
+    classroom.lab.registry.remove(sid)
+    code, reason = close_of(ws, timeout=5)
+    assert code == 4404 and "reload" in reason
+    a.close()
+
+
+# ---- 14. The robot is the teacher's unless the teacher opens it ----------------------------------
+def test_students_read_the_robot_only_if_the_teacher_allows(classroom):
+    from app.robot.fakebot import FakeBot
+
+    a = student(classroom)
+    with FakeBot(transport="tcp", boot_s=0.1) as bot, closing(teacher(classroom, TOKEN)) as t:
+        r = t.post("/api/robot/connect", json={"url": bot.url, "mode": "tune"})
+        assert r.status_code == 200, r.text
+        try:
+            robot_id = classroom.lab.robot.id
+            assert a.get("/api/robot").status_code == 401
+            with httpx.Client(base_url=classroom.url, cookies={"bikelab_seat": robot_id}) as c:
+                assert c.get("/api/state").json()["session_id"] != robot_id
+            code, reason = close_of(open_socket(classroom, f"/api/telemetry?session={robot_id}", a))
+            assert code == 1008 and "teacher" in reason
+            code, _ = close_of(open_socket(classroom, f"/lab?session={robot_id}", a))
+            assert code == 1008
+            assert t.post("/api/teacher/robot-access",
+                          json={"students_may_watch": True}).status_code == 200
+            assert a.get("/api/robot").status_code == 200
+            ws = open_socket(classroom, f"/api/telemetry?session={robot_id}", a)
+            assert robot_id in ws.recv(timeout=5)
+            ws.close()
+        finally:
+            t.post("/api/teacher/robot-access", json={"students_may_watch": False})
+            t.post("/api/robot/disconnect")
+    a.close()
+
+
+# ---- 15. Refusals are documented close codes, a garbage frame one log line, pages unframed --------
+def test_garbage_frames_through_the_relay_close_with_1003_and_one_line_of_log(shared_default,
+                                                                             caplog, capfd):
+    caplog.set_level(logging.WARNING)
+    relay = open_socket(shared_default, "/lab")
+    relay.recv(timeout=10)
+    relay.send(b"\xc1garbage")
+    code, _ = close_of(relay)
+    assert code == 1003
+    time.sleep(0.3)
+    out, err = capfd.readouterr()
+    assert "Traceback" not in out + err + caplog.text
+    assert sum("bad frame" in r.getMessage() for r in caplog.records) == 1
+
+
+def test_pages_may_not_be_framed(shared_default):
+    for path in ("/", "/teacher", "/lab/", "/api/state", "/docs"):
+        r = httpx.get(shared_default.url + path)
+        assert r.headers["x-frame-options"] == "DENY", path
+        assert "frame-ancestors 'none'" in r.headers["content-security-policy"], path
+        assert r.headers["x-content-type-options"] == "nosniff"
+
+
+def test_the_teacher_cookie_is_signed_expires_and_signs_out(classroom):
+    with httpx.Client(base_url=classroom.url, timeout=10) as c:
+        r = c.post("/api/teacher/login", json={"token": TOKEN})
+        assert r.status_code == 204
+        set_cookie = r.headers["set-cookie"]
+        assert "Max-Age=" in set_cookie and "HttpOnly" in set_cookie and TOKEN not in set_cookie
+        value = c.cookies.get("bikelab_teacher")
+        assert c.get("/api/teacher/sessions").status_code == 200
+        assert c.post("/api/teacher/logout").status_code == 204
+    with httpx.Client(base_url=classroom.url, timeout=10,
+                      cookies={"bikelab_teacher": value}) as replay:
+        assert replay.get("/api/teacher/sessions").status_code == 403
+    forged = value.rsplit(".", 1)[0] + ".AAAA"
+    with httpx.Client(base_url=classroom.url, timeout=10, cookies={"bikelab_teacher": forged}) as f:
+        assert f.get("/api/teacher/sessions").status_code == 403
+
+
+def test_an_old_raw_token_cookie_is_not_a_credential(classroom):
+    with httpx.Client(base_url=classroom.url, timeout=10, cookies={"bikelab_token": TOKEN}) as c:
+        assert c.get("/api/teacher/sessions").status_code == 401
+
+
+def test_a_websocket_refused_for_a_full_lab_says_so(server_factory):
+    srv = server_factory(mode="per_student", token=TOKEN, trust_loopback=False, max_sessions=1)
+    first = student(srv)
+    late = httpx.Client(base_url=srv.url, timeout=10)
+    late.get("/lab/")
+    code, reason = close_of(open_socket(srv, "/lab", late))
+    assert code == 1013 and "full" in reason
+    first.close()
+    late.close()
+
