@@ -573,10 +573,6 @@ class SerialRunner:
                                   result.value)
         return result.value
 
-    def update_params(self, patch: dict[str, Any]) -> LabParams:
-        """A parameter change (the schema's bounds first), through the lab's Session."""
-        return self.session.update_params(patch)
-
     def _write(self, flat: dict[str, Any]) -> LabParams:
         """Robot writes (ACKed), or our brain's settings; the parameters then in force."""
         if not self.connected:

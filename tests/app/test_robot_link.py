@@ -45,7 +45,7 @@ def test_write_shows_the_echoed_value_and_a_nak_changes_nothing(robot_server):
         st = connect(srv, bot.url)
         assert st["connected"] and st["mode"] == "tune" and st["schema_matches"]
         assert st["status"] == f"connected (tune) to {bot.url}"
-        robot = srv.lab.robot
+        robot = srv.lab.robot.session  # the lab's Session over the serial runner
         assert srv.lab.registry.get(ROBOT_ID) is robot  # /lab/?session=robot finds it
 
         r = httpx.post(f"{srv.url}/api/robot/set", json={"name": KP, "value": 3.123456789})
@@ -128,7 +128,7 @@ def test_link_loss_is_shown_and_the_link_comes_back(robot_server):
     port = bot.link.port
     try:
         connect(srv, bot.url)
-        robot = srv.lab.robot
+        robot = srv.lab.robot.session
         assert wait_for(lambda: robot.state().t_s > 0.3)
         bot.stop()  # the emulator vanishes mid-stream
         t_main = srv.session.state().t_s
@@ -175,7 +175,7 @@ def test_passthrough_balances_the_robot_over_a_pty(robot_server, fakebot_process
     leans = []
     t0 = time.monotonic()
     while time.monotonic() < t0 + 6.0:
-        leans.append(robot.state().lean_est_deg)
+        leans.append(robot.session.state().lean_est_deg)
         time.sleep(0.05)
     elapsed = time.monotonic() - t0
     p = status(srv)["passthrough"]
@@ -187,13 +187,13 @@ def test_passthrough_balances_the_robot_over_a_pty(robot_server, fakebot_process
     assert p["commands"] >= p["raw_frames"] - 2  # and (nearly) every one was answered
     assert p["cycle_ms_median"] < 5.0
     # The estimator and controller are the server's: any of the lab's runs here.
-    robot.update_params({"controller": {"kind": "lqr"}, "estimator": {"kind": "dcm"}})
+    robot.session.update_params({"controller": {"kind": "lqr"}, "estimator": {"kind": "dcm"}})
     assert robot.params.controller.kind == "lqr"
     assert robot.client.values["controller.kind"].text != "lqr"
     time.sleep(2.0)
     counters = robot.client.counters()
     assert counters["wdt"] == 0 and counters["cut"] == 0, counters
-    assert abs(robot.state().lean_est_deg) < 3.0
+    assert abs(robot.session.state().lean_est_deg) < 3.0
 
     r = httpx.post(f"{srv.url}/api/robot/mode", json={"mode": "tune"})
     assert r.status_code == 200 and robot.client.heartbeat()["mode"] == "tune"
@@ -232,9 +232,11 @@ def test_the_serial_port_is_the_operators(server_factory):
                    headers={"Authorization": f"Bearer {TOKEN}"})
     assert r.status_code == 422
     # A student who names the robot's session id cannot change it either.
-    robot = srv.lab.robot
-    with pytest.raises(ValueError, match="operator"):
-        robot.update_params({"controller": {"kp_nm_rad": 3.0}}, operator=False)
+    from app.web.access import Caller, Policy, Role, SessionView
+
+    student = SessionView(srv.lab.robot.session, Caller(Role.STUDENT, owns="x"), Policy)
+    with pytest.raises(ValueError, match="teacher"):
+        student.update_params({"controller": {"kp_nm_rad": 3.0}})
 
 
 def test_the_lab_mirrors_the_robot_and_its_panel_writes_through_ack(robot_server):
