@@ -202,3 +202,20 @@ def test_the_tilt_cutoff_brakes_or_coasts_as_the_stop_mode_says():
         cmd = bike.brain.command
         assert not bike.brain.armed
         assert (cmd.in1, cmd.in2, cmd.pwm) == expected
+
+
+def test_a_magnetometer_reading_with_the_overflow_code_counts_for_nothing():
+    """HMC5883L writes −4096 in an axis it cannot represent (docs/physics.md#imu): the brain
+    drops the whole reading, as if the DCM's magnetometer weight were zero."""
+
+    def dcm_brain(mag_weight: float) -> Brain:
+        return Brain(BrainConfig(
+            estimator=EstimatorParams(kind="dcm", dcm_mag_weight=mag_weight),
+            controller=ControllerParams(), safety=SafetyParams(), motor=MOTOR,
+            counts_per_rev=COUNTS_PER_REV))
+
+    samples = raw_samples(4)
+    overflowed = [(a, g, (m[0], -4096, m[2]), e) for a, g, m, e in samples]
+    without = trace(dcm_brain(0.0), overflowed)
+    assert trace(dcm_brain(0.5), overflowed) == without
+    assert trace(dcm_brain(0.5), samples) != without  # a valid reading does count
