@@ -25,12 +25,16 @@ own in tune mode, the server brain's in passthrough) beside it; nor does it meas
 current. Its only command is a parameter change: it cannot be pushed, reset, paused,
 stepped, slowed or given a calibration from here (``refusals`` says why, and the Session
 refuses those with that reason). Who may drive it is the web layer's rule.
+
+The address checks and the link's errors are in ``app.robot.link``, the values as text
+and the gains file in ``app.robot.gains``. What is left here (about 600 lines) is one
+state machine: link, mode, writes and frames share one lock and one client, and a part
+taken out would reach back into the others.
 """
 
 from __future__ import annotations
 
 import math
-import re
 import threading
 import time
 from collections import deque
@@ -56,7 +60,15 @@ from app.core.row import NAN, Row
 from app.core.simbike import brain_config
 from app.robot import protocol as proto
 from app.robot.client import RobotClient, RobotError, RobotTimeout
-from app.robot.table import FIRMWARE_RATE_HZ, robot_fields
+from app.robot.gains import ROBOT_FIELDS, gains_text, parse_gains, value_for, wire
+from app.robot.link import (
+    AlreadyConnected,
+    LinkFailed,
+    NotConnected,
+    RobotWriteError,
+    check_url,
+)
+from app.robot.table import FIRMWARE_RATE_HZ
 from app.runtime.runner import RowSink
 from app.runtime.session import Session
 from app.runtime.status import Link, LinkInfo
@@ -69,79 +81,7 @@ TEL_HZ = 50
 HEARTBEAT_S = 0.25
 RETRY_S = 1.0
 LAB_FIELDS = {f.name: f for f in fields()}
-ROBOT_FIELDS = {f.name: f for f in robot_fields()}
 HOST_SECTIONS = ("estimator.", "controller.")  # the server's brain in passthrough
-_URL_SOCKET = re.compile(r"^socket://([A-Za-z0-9.\-]+|\[[0-9A-Fa-f:]+\]):(\d{1,5})$")
-_URL_DEVICE = re.compile(r"^(/[A-Za-z0-9._\-/]+|COM\d{1,3})$")
-
-
-class RobotWriteError(ValueError):
-    """The robot refused a write (NAK) or never answered it; nothing changed."""
-
-    def __init__(self, name: str, reason: str, message: str, lo: str = "", hi: str = "",
-                 unit: str = "", value: str = "") -> None:
-        super().__init__(message)
-        self.name, self.reason = name, reason
-        self.lo, self.hi, self.unit, self.value = lo, hi, unit, value
-
-    def as_dict(self) -> dict[str, str]:
-        return {"field": self.name, "msg": str(self), "reason": self.reason, "lo": self.lo,
-                "hi": self.hi, "unit": self.unit, "value": self.value}
-
-
-class NotConnected(RuntimeError):
-    """No robot is connected."""
-
-
-class AlreadyConnected(RuntimeError):
-    """A robot is connected (or being reconnected): disconnect it first."""
-
-
-class LinkFailed(RuntimeError):
-    """The port could not be opened, or no robot answered on it."""
-
-
-def check_url(url: str) -> str:
-    """A device path (``/dev/ttyACM0``, ``COM3``) or ``socket://host:port``; else ValueError."""
-    url = url.strip() if isinstance(url, str) else ""
-    m = _URL_SOCKET.match(url)
-    if m:
-        if not 1 <= int(m.group(2)) <= 65535:
-            raise ValueError(f"{url!r}: the TCP port must be 1 to 65535")
-        return url
-    if _URL_DEVICE.match(url) and ".." not in url:
-        return url
-    raise ValueError(f"{url!r} is not a serial device path (e.g. /dev/ttyACM0) or a "
-                     "socket://host:port URL")
-
-
-def list_ports() -> list[dict[str, str]]:
-    """The serial ports this machine has (pyserial's list)."""
-    from serial.tools import list_ports as lp
-
-    return [{"device": p.device, "description": p.description or "", "hwid": p.hwid or ""}
-            for p in sorted(lp.comports(), key=lambda p: p.device)]
-
-
-def _value_for(name: str, text: str) -> Any:
-    """The robot's text as the schema's type."""
-    info = ROBOT_FIELDS.get(name)
-    if info is not None and info.kind == "choice":
-        return text
-    num = proto.parse_num(text)
-    if num is None:
-        return text
-    if info is not None and info.kind == "int":
-        return int(num)
-    return num
-
-
-def _wire(value: Any) -> str:
-    if isinstance(value, bool):
-        return "1" if value else "0"
-    if isinstance(value, int | float):
-        return proto.fmt_num(value)
-    return str(value)
 
 
 _REAL_TIME = "a real robot runs in real time: it cannot be paused"
@@ -193,7 +133,6 @@ class SerialRunner:
         self._raw: proto.RawFrame | None = None
         self._pass = _PassStats()
         self.session = Session(self.base_params, session_id=ROBOT_ID, runner=self)
-        self.session.open_to_students = False
 
     # ---- the Runner interface ------------------------------------------------------------
     def start(self, sink: RowSink) -> Calibration:
@@ -513,7 +452,7 @@ class SerialRunner:
         client = self.client
         flat = {}
         if client is not None:
-            flat = {n: _value_for(n, pv.text) for n, pv in client.values.items()
+            flat = {n: value_for(n, pv.text) for n, pv in client.values.items()
                     if n in LAB_FIELDS}
         if self.mode == "pass":
             flat.update(self._host)
@@ -564,7 +503,7 @@ class SerialRunner:
             why = {"range": "out of range", "conflict": "conflicts with another value",
                    "choice": "not a choice the firmware implements",
                    "value": "not a valid value"}.get(result.reason, result.reason)
-            msg = f"the robot refused {name} = {_wire(value)}: {why}"
+            msg = f"the robot refused {name} = {wire(value)}: {why}"
             if bounds:
                 msg += f" ({bounds})"
             if result.value:
@@ -608,18 +547,7 @@ class SerialRunner:
         client = self.client
         if client is None:
             raise NotConnected("no robot is connected")
-        ready = client.ready
-        lines = ["# Bike Lab robot parameters: NAME = VALUE (restore with POST /api/robot/gains)",
-                 f"# firmware {ready.firmware if ready else '?'}, "
-                 f"schema {ready.schema if ready else '?'}"]
-        for f in robot_fields():
-            pv = client.values.get(f.name)
-            if pv is None:
-                continue
-            rng = f"{pv.lo} to {pv.hi}" if f.kind != "choice" else pv.unit.replace("|", ", ")
-            unit = "" if f.kind == "choice" or pv.unit == "-" else f" {pv.unit}"
-            lines.append(f"{f.name} = {pv.text}  # {rng}{unit}")
-        return "\n".join(lines) + "\n"
+        return gains_text(client)
 
     def restore_gains(self, text: str) -> dict[str, str]:
         """Write every value of an exported file: refused whole if any line is bad."""
@@ -634,7 +562,7 @@ class SerialRunner:
             left = {}
             for name, value in todo.items():
                 try:
-                    written[name] = self.set(name, _value_for(name, value))
+                    written[name] = self.set(name, value_for(name, value))
                 except RobotWriteError as exc:
                     if exc.reason != "conflict":
                         raise
@@ -710,44 +638,3 @@ class _PassStats:
         self.watchdog_trips = 0
         self.tripped = False
         self.cycle_s: deque[float] = deque(maxlen=4000)
-
-
-def parse_gains(text: str, values: dict) -> dict[str, str]:
-    """``NAME = VALUE`` lines (``#`` comments) checked against the robot's bounds."""
-    if not isinstance(text, str) or len(text) > 20000:
-        raise ValueError("the gains file must be text of at most 20000 characters")
-    out: dict[str, str] = {}
-    errors = []
-    for i, line in enumerate(text.splitlines(), 1):
-        body = line.split("#", 1)[0].strip()
-        if not body:
-            continue
-        name, sep, value = (s.strip() for s in body.partition("="))
-        if not sep or not name or not value or " " in value:
-            errors.append(f"line {i}: expected NAME = VALUE")
-            continue
-        pv = values.get(name)
-        if pv is None:
-            errors.append(f"line {i}: {name} is not a parameter the robot holds")
-            continue
-        if ROBOT_FIELDS[name].kind == "choice":
-            if value not in pv.unit.split("|"):
-                errors.append(f"line {i}: {name} must be one of {pv.unit.replace('|', ', ')}")
-                continue
-        else:
-            num, lo, hi = proto.parse_num(value), proto.parse_num(pv.lo), proto.parse_num(pv.hi)
-            if num is None:
-                errors.append(f"line {i}: {name}: {value!r} is not a number")
-                continue
-            if lo is not None and hi is not None and not lo <= num <= hi:
-                errors.append(f"line {i}: {name} = {value} is outside {pv.lo} to {pv.hi}")
-                continue
-            if ROBOT_FIELDS[name].kind == "int" and num != int(num):
-                errors.append(f"line {i}: {name} must be a whole number")
-                continue
-        out[name] = value
-    if errors:
-        raise ValueError("nothing was written: " + "; ".join(errors))
-    if not out:
-        raise ValueError("nothing was written: the file holds no NAME = VALUE line")
-    return out

@@ -1,15 +1,14 @@
-"""The serial robot runner's names under their earlier import path (see app.robot.runner)."""
+"""The serial robot's names under their earlier import path (app.robot.runner, .link, .gains)."""
 
-from app.robot.runner import (  # noqa: F401
-    ROBOT_ID,
+from app.robot.gains import parse_gains  # noqa: F401
+from app.robot.link import (  # noqa: F401
     AlreadyConnected,
     LinkFailed,
     NotConnected,
     RobotWriteError,
-    SerialRunner,
     check_url,
     list_ports,
-    parse_gains,
 )
+from app.robot.runner import ROBOT_ID, SerialRunner  # noqa: F401
 
 RobotSession = SerialRunner

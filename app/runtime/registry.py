@@ -43,8 +43,6 @@ class SessionRegistry:
         # Builds each bike: an in-process Session, or one stepped in the bikes' own process.
         self.session_factory = session_factory
         self.main = session_factory(self.base_params, seed=seed, session_id="main")
-        # The main bike is shared: only operators change it; anyone may push it.
-        self.main.open_to_students = False
         self._sessions: dict[str, Session] = {"main": self.main}
         self.locked: frozenset[str] = frozenset()
         self.challenge = ""

@@ -124,8 +124,7 @@ class Session:
         self.steps = 0
         self.listeners: list[Callable[[Session], None]] = []
         self.last_push_ns = 0.0
-        # Policy data the registry keeps here for the web layer's access rules to read.
-        self.open_to_students = True
+        # What the teacher locked, for the panel to show (the web layer's rules enforce it).
         self.locked: frozenset[str] = frozenset()
         self.challenge = ""
         self._rows = threading.Condition(threading.Lock())
