@@ -146,6 +146,13 @@ def test_integration_accuracy(rate_hz, error_pct):
     assert 100 * (t - exact) / exact == pytest.approx(error_pct, abs=0.005)
 
 
+def test_a_braked_wheel_slows_the_fall():
+    """#wheel: braked at full duty, 5° to 30° in 0.259 s against the coasting 0.257 s."""
+    braked = pymunk_crossing_time_s(BIKE, MOTOR, (1, 1, 255))
+    assert braked == pytest.approx(0.259, abs=5e-4)
+    assert fall_time_s(BIKE, math.radians(5), math.radians(30)) == pytest.approx(0.257, abs=5e-4)
+
+
 def mean_wheel_speed(offset_deg: float, seconds: float = 20.0, last_s: float = 5.0) -> float:
     p = with_assignments(LabParams(), [f"bike.imu_offset_deg={offset_deg}"])
     bike = SimBike(p, seed=0)
