@@ -4,7 +4,10 @@
 - sim/ (the body) imports nothing of control/ or app/;
 - app/web and app/viewer import nothing of sim/ or control/: they reach the body and
   the brain only through app/core and app/runtime;
-- app/ has no import cycles.
+- app/ has no import cycles;
+- inside app/ the layers point one way (docs/architecture.md#layers): core imports no other
+  part of app/; runtime imports only core; robot imports core and runtime; viewer imports
+  core, runtime and robot; web may import all of them; the command line sits on top.
 
 Each module's source is parsed and its whole syntax tree walked. That finds every import
 statement (at module level, inside functions, under ``if TYPE_CHECKING:``, relative or
@@ -138,6 +141,21 @@ def test_every_package_has_modules_to_check():
 def test_import_rule(importer, forbidden):
     bad = violations(importer, forbidden)
     assert not bad, f"{importer} must import nothing of {' or '.join(forbidden)}:\n" + "\n".join(bad)
+
+
+CLI = ("app.cli", "app.cli_sweep")
+
+
+@pytest.mark.parametrize("importer,forbidden", [
+    ("app.core", ("app.runtime", "app.robot", "app.web", "app.viewer", *CLI)),
+    ("app.runtime", ("app.robot", "app.web", "app.viewer", *CLI)),
+    ("app.robot", ("app.web", "app.viewer", *CLI)),
+    ("app.viewer", ("app.web", *CLI)),
+    ("app.web", CLI),
+], ids=["core", "runtime", "robot", "viewer", "web"])
+def test_the_layers_of_app_point_one_way(importer, forbidden):
+    bad = violations(importer, forbidden)
+    assert not bad, f"{importer} must import nothing of {', '.join(forbidden)}:\n" + "\n".join(bad)
 
 
 def cycles(edges: dict[str, set[str]]) -> list[list[str]]:
