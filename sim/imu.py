@@ -165,6 +165,16 @@ class Gy80:
         z = round(bz + bi[2] + sd * n[2])
         self.mag = tuple(v if MAG_MIN <= v <= MAG_MAX else MAG_OVERFLOW for v in (x, z, y))
 
+    def held_accel(self, force_m_s2: tuple[float, float, float]) -> tuple[int, int, int]:
+        """One accelerometer reading (counts, with noise) of the board held still so that it
+        feels ``force_m_s2`` along board x, y, z: a step of the six-position calibration.
+        Latches nothing."""
+        n = self._noise.next3()
+        sc, bi, sd = self._a_scale, self._a_bias, self._a_noise
+        return tuple(  # type: ignore[return-value]
+            _clip(force_m_s2[k] * sc[k] + bi[k] + sd * n[k], ACCEL_MIN, ACCEL_MAX)
+            for k in range(3))
+
     def at_rest(self, board_angle_rad: float, axis: str = "x") -> None:
         """Latch every sensor with the board held still in a jig, rotated about ``axis``.
 

@@ -1,7 +1,7 @@
 """The robot's serial protocol: frames, CRC, a streaming parser and the message types.
 
-Pure code: no I/O, no clock. The robot (firmware/core/protocol.cpp), the fakebot and the
-host client all speak it; docs/protocol.md is the specification.
+Pure code: no I/O, no clock. The robot (firmware/core/robot.cpp and wire.cpp), the fakebot
+and the host client all speak it; docs/protocol.md is the specification.
 
 A frame is one line of printable text::
 
@@ -29,10 +29,16 @@ MAX_LINE = 120
 
 BAUD = 115200
 
+PROTOCOL_VERSION = 2
+"""The protocol this code speaks: a host says it with ``HELLO s 2``; READY carries ``proto=``."""
+
 HOST_VERBS = frozenset(
-    {"HELLO", "GET", "SET", "LIST", "SAVE", "STOP", "MODE", "HB", "TEL", "STAT", "CAL", "C"})
-ROBOT_VERBS = frozenset({"READY", "ACK", "NAK", "VAL", "PAR", "END", "STAT", "TEL", "RAW", "EVT"})
+    {"HELLO", "GET", "SET", "LIST", "SAVE", "STOP", "MODE", "HB", "TEL", "STAT", "CAL", "C",
+     "RESET", "RELOAD", "BEGIN", "PUT", "COMMIT", "ABORT"})
+ROBOT_VERBS = frozenset(
+    {"READY", "ACK", "NAK", "VAL", "PAR", "END", "STAT", "TEL", "RAW", "EVT", "RUN"})
 MODES = ("stop", "tune", "pass")
+KINDS = ("float", "int", "choice")
 
 
 def crc16(data: bytes) -> int:
@@ -62,15 +68,82 @@ def quantize(x: float) -> float:
     return f32
 
 
+def _pow10(e: int) -> float:
+    r, b, k = 1.0, 10.0, abs(e)
+    while k:
+        if k & 1:
+            r *= b
+        b *= b
+        k >>= 1
+    return 1.0 / r if e < 0 else r
+
+
+FLOAT_MAX = 3.4e38
+"""The largest magnitude a written number may have (a 32-bit float holds up to 3.40282e38)."""
+
+
 def parse_num(text: str) -> float | None:
-    """A finite decimal number, or None (no NaN, no infinity, no hex)."""
-    if not text or len(text) > 24 or any(c not in "0123456789+-.eE" for c in text):
+    """A finite decimal number, or None: ``[+-]digits[.digits][(e|E)[+-]digits]``, at most 24
+    characters, magnitude at most 3.4e38, and not so small that it needs an exponent below
+    -45 (after the first 9 significant digits); zero in any spelling is zero. The firmware's
+    ``parse_num`` (firmware/core/wire.cpp) follows the same rules."""
+    n, end = 0, len(text)
+    if not text or end > 24 or not text.isascii():
         return None
-    try:
-        v = float(text)
-    except ValueError:
+    if text[0] in "+-":
+        n = 1
+    mant = exp10 = digits = 0
+    seen = False
+    while n < end and text[n].isdigit():
+        seen = True
+        if digits < 9:
+            mant = mant * 10 + int(text[n])
+            digits += 1 if mant else 0
+        else:
+            exp10 += 1
+        n += 1
+    if n < end and text[n] == ".":
+        n += 1
+        while n < end and text[n].isdigit():
+            seen = True
+            if digits < 9:
+                mant = mant * 10 + int(text[n])
+                digits += 1 if mant else 0
+                exp10 -= 1
+            n += 1
+    if not seen:
         return None
+    if n < end and text[n] in "eE":
+        n += 1
+        eneg = n < end and text[n] == "-"
+        if n < end and text[n] in "+-":
+            n += 1
+        if n >= end or not text[n].isdigit():
+            return None
+        e = 0
+        while n < end and text[n].isdigit():
+            if e < 1000:
+                e = e * 10 + int(text[n])
+            n += 1
+        exp10 += -e if eneg else e
+    if n != end:
+        return None
+    if mant == 0:
+        return 0.0
+    if exp10 > 38 + 9 or exp10 < -45 - 9 or mant * _pow10(exp10) > FLOAT_MAX:
+        return None
+    v = float(text)
     return v if math.isfinite(v) else None
+
+
+def values_hash(values: list[float]) -> str:
+    """The hash of the values in force that HB and ``END … LIST`` carry: FNV-1a (32 bit) of
+    each value as a little-endian 32-bit float, in index order (a choice as its index, an
+    integer as its float), written as eight upper-case hex digits."""
+    h = 0x811C9DC5
+    for b in struct.pack(f"<{len(values)}f", *values):
+        h = ((h ^ b) * 0x01000193) & 0xFFFFFFFF
+    return f"{h:08X}"
 
 
 @dataclass(frozen=True, slots=True)
@@ -118,9 +191,12 @@ class ParserStats:
         return self.crc + self.long + self.bad
 
 
-def decode_line(line: bytes) -> tuple[Frame | None, str]:
+def decode_line(line: bytes, ascii_only: bool = False) -> tuple[Frame | None, str]:
     """A frame from one line (without its newline), or (None, reason) with reason
-    'crc', 'long' or 'bad'. Empty lines give (None, '')."""
+    'crc', 'long' or 'bad'. Empty lines give (None, '').
+
+    ``ascii_only``: a byte outside printable ASCII (0x20..0x7E) makes the line bad, as the
+    robot reads the host's lines; the robot's own lines carry UTF-8 units (Ω, N·m/rad)."""
     if line.endswith(b"\r"):
         line = line[:-1]
     if not line:
@@ -136,6 +212,8 @@ def decode_line(line: bytes) -> tuple[Frame | None, str]:
     body = line[:star]
     if crc16(body) != crc:
         return None, "crc"
+    if ascii_only and any(c < 0x20 or c > 0x7E for c in body):
+        return None, "bad"
     try:
         text = body.decode("utf-8")
     except UnicodeDecodeError:
@@ -160,8 +238,9 @@ class LineParser:
     garbage is recovered.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, ascii_only: bool = False) -> None:
         self.stats = ParserStats()
+        self.ascii_only = ascii_only
         self._buf = bytearray()
         self._overflow = False
 
@@ -182,7 +261,7 @@ class LineParser:
                 self.stats.long += 1
                 self._overflow = False
             else:
-                frame, why = decode_line(bytes(self._buf))
+                frame, why = decode_line(bytes(self._buf), self.ascii_only)
                 if frame is not None:
                     self.stats.ok += 1
                     out.append(frame)
@@ -205,6 +284,8 @@ class Ready:
     boot_id: int
     rate_hz: int
     n_params: int
+    protocol: int = 1  # no proto= in the banner: a robot of protocol 1
+    eeprom: str = ""  # ee=: ok, or why the stored image was not used
 
 
 @dataclass(frozen=True, slots=True)
@@ -225,7 +306,8 @@ class Ack:
 class Nak:
     """A request refused: nothing changed. For a parameter, the bounds and the value in force.
 
-    reason: unknown, value, range, choice, conflict, mode, busy, verb, args.
+    reason: unknown, value, range, choice, conflict, mode, busy, missing, verb, args,
+    version, order, eeprom.
     """
 
     seq: int
@@ -242,7 +324,9 @@ class ParamLine:
     """One parameter (VAL answers GET, PAR is one line of LIST)."""
 
     seq: int
+    index: int
     name: str
+    kind: str  # float, int or choice
     value: str
     lo: str
     hi: str
@@ -255,6 +339,17 @@ class End:
     seq: int
     what: str
     count: int
+    hash: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class Progress:
+    """A long request under way (RUN): ``done`` of ``total`` steps; its answer follows."""
+
+    seq: int
+    what: str
+    done: int
+    total: int
 
 
 @dataclass(frozen=True, slots=True)
@@ -302,7 +397,7 @@ class Event:
     args: tuple[str, ...] = ()
 
 
-Message = Ready | Ack | Nak | ParamLine | End | Stat | Telemetry | RawFrame | Event
+Message = Ready | Ack | Nak | ParamLine | End | Stat | Telemetry | RawFrame | Event | Progress
 
 
 def _kv(args: tuple[str, ...]) -> dict[str, str]:
@@ -331,16 +426,19 @@ def message(frame: Frame) -> Message | None:
     try:
         if v == "READY":
             kv = _kv(a)
-            return Ready(s, kv["fw"], kv["schema"], int(kv["boot"]), int(kv["rate"]), int(kv["n"]))
+            return Ready(s, kv["fw"], kv["schema"], int(kv["boot"]), int(kv["rate"]), int(kv["n"]),
+                         int(kv.get("proto", "1")), kv.get("ee", ""))
         if v == "ACK" and a:
             return Ack(s, a[0], a[1:])
         if v == "NAK" and len(a) >= 2:
             rest = [*a[2:], "", "", "", ""]
             return Nak(s, a[0], a[1], rest[0], rest[1], rest[2], rest[3])
-        if v in ("VAL", "PAR") and len(a) == 5:
-            return ParamLine(s, a[0], a[1], a[2], a[3], a[4], listed=v == "PAR")
-        if v == "END" and len(a) == 2:
-            return End(s, a[0], int(a[1]))
+        if v in ("VAL", "PAR") and len(a) == 7 and a[0].isdigit() and a[2] in KINDS:
+            return ParamLine(s, int(a[0]), a[1], a[2], a[3], a[4], a[5], a[6], listed=v == "PAR")
+        if v == "END" and len(a) in (2, 3):
+            return End(s, a[0], int(a[1]), a[2] if len(a) == 3 else "")
+        if v == "RUN" and len(a) == 3 and a[1].isdigit() and a[2].isdigit():
+            return Progress(s, a[0], int(a[1]), int(a[2]))
         if v == "STAT":
             return Stat(s, {k: int(x) for k, x in _kv(a).items()})
         if v == "TEL" and len(a) == 10:

@@ -116,8 +116,9 @@ def _robot() -> Robot:
 @given(st.binary(max_size=300))
 def test_robot_handler_never_raises_and_garbage_changes_nothing(data):
     robot = _robot()
+    robot.receive(proto.Frame("HELLO", 1, ("2",)))
     before = dict(robot.values)
-    parser = proto.LineParser()
+    parser = proto.LineParser(ascii_only=True)
     for frame in parser.feed(data + b"\n"):
         robot.receive(frame)
     assert robot.values == before
@@ -132,3 +133,47 @@ def test_typed_messages():
     assert isinstance(m, proto.RawFrame) and m.encoder_count == -12345 and m.pwm == 200
     assert proto.message(proto.Frame("RAW", 1, ("x",))) is None
     assert proto.message(proto.Frame("TEL", 1, ("1",) * 10)) is None  # bad mode field
+
+
+def test_numbers_the_firmware_refuses_are_refused():
+    """The firmware's rules (wire.cpp parse_num): 32-bit range, 24 characters, no underflow
+    past the exponent range; zero in any spelling is zero."""
+    for bad in ("3.5e38", "1e39", "-1e39", "1e-999", "1" * 25, "1e", "+", ".", "1.2.3", " 1"):
+        assert proto.parse_num(bad) is None, bad
+    assert proto.parse_num("0e-999") == 0.0
+    assert proto.parse_num("1" * 24) == float("1" * 24)
+    assert proto.parse_num("-0.05") == -0.05 and proto.parse_num("5.") == 5.0
+
+
+def test_the_robot_reads_host_lines_as_printable_ascii_only():
+    body = "SET 1 controller.kp_nm_rad 2é".encode()
+    line = body + b"*%04X" % proto.crc16(body)
+    assert proto.decode_line(line)[0] is not None  # a robot's line may carry UTF-8 units
+    assert proto.decode_line(line, ascii_only=True) == (None, "bad")
+    parser = proto.LineParser(ascii_only=True)
+    assert parser.feed(line + b"\n") == [] and parser.stats.bad == 1
+
+
+def test_values_hash_is_fnv1a_of_the_float32_values():
+    # FNV-1a 32 of the 4 bytes of 1.0f (00 00 80 3F), computed by hand.
+    h = 0x811C9DC5
+    for b in (0x00, 0x00, 0x80, 0x3F):
+        h = ((h ^ b) * 0x01000193) & 0xFFFFFFFF
+    assert proto.values_hash([1.0]) == f"{h:08X}"
+    robot = _robot()
+    assert robot.values_hash() == proto.values_hash(
+        [robot._as_float(f, robot.values[f.name]) for f in robot.table])
+
+
+def test_v2_messages_parse():
+    par = proto.encode("PAR", 7, 8, "controller.kp_nm_rad", "float", 2.96, 0, 10, "N·m/rad")
+    m = proto.message(proto.decode_line(par.rstrip(b"\n"))[0])
+    assert m == proto.ParamLine(7, 8, "controller.kp_nm_rad", "float", "2.96", "0", "10",
+                                "N·m/rad", listed=True)
+    m = proto.message(proto.Frame("RUN", 9, ("CAL", "40", "400")))
+    assert m == proto.Progress(9, "CAL", 40, 400)
+    m = proto.message(proto.Frame("END", 7, ("LIST", "28", "0123ABCD")))
+    assert m == proto.End(7, "LIST", 28, "0123ABCD")
+    ready = proto.message(proto.Frame("READY", 0, ("fw=0.1.0", "schema=x", "boot=3", "rate=200",
+                                                   "n=28")))
+    assert ready.protocol == 1  # an old robot: no proto=
