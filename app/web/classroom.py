@@ -54,7 +54,8 @@ class Classroom:
         self.seats = seats
         self.challenge = Challenge()
         self._progress: dict[str, Progress] = {}
-        self._undo: list[dict[str, LabParams]] = []
+        # Per broadcast: each bike's parameters before it, the patch, the base before it.
+        self._undo: list[tuple[dict[str, LabParams], dict[str, Any], LabParams]] = []
         self._lock = threading.Lock()
 
     # ---- the challenge -------------------------------------------------------------
@@ -80,7 +81,7 @@ class Classroom:
         sessions = self.registry.all()
         news = {s.id: apply_patch(s.params, patch) for s in sessions}  # check all first
         with self._lock:
-            self._undo.append({s.id: s.params for s in sessions})
+            self._undo.append(({s.id: s.params for s in sessions}, patch, self.registry.base_params))
             del self._undo[:-UNDO_DEPTH]
         for s in sessions:
             s.replace_params(news[s.id])
@@ -93,20 +94,20 @@ class Classroom:
             return bool(self._undo)
 
     def undo(self) -> int:
-        """Put back every bike's parameters as they were before the last broadcast."""
+        """Put back every bike's parameters as they were before the last broadcast; a bike
+        that joined since gets the broadcast fields back at their values before it."""
         with self._lock:
             if not self._undo:
                 raise LookupError("there is no broadcast to undo")
-            before = self._undo.pop()
+            before, patch, base = self._undo.pop()
+        old_base = flatten(base.model_dump())
+        revert = unflatten({name: old_base[name] for name in flatten(patch)})
         n = 0
         for s in self.registry.all():
             params = before.get(s.id)
-            if params is not None:
-                s.replace_params(params)
-                n += 1
-        main = before.get(self.registry.main.id)
-        if main is not None:
-            self.registry.base_params = main
+            s.replace_params(params if params is not None else apply_patch(s.params, revert))
+            n += 1
+        self.registry.base_params = base
         return n
 
     def restore_defaults(self) -> int:

@@ -18,6 +18,7 @@ import time
 
 import viser
 
+from app.core.lessons import lesson_book
 from app.core.params import LabParams
 from app.robot.session import RobotSession
 from app.runtime.loop import RealTimeLoop
@@ -96,6 +97,7 @@ class Lab:
         self.lab3d = Lab3D(self.viser, self.view_for_viser_client, panel_hooks=[
             lambda client, session: add_robot_folder(client, session, self.robot)])
         self.lab3d.loop_stats = self.loop.stats
+        self.lab3d.lessons = lesson_book(self)  # the panel's Lessons tab; files checked now
         self.lab3d.start()
         self.loop.start()
         self._reaper_stop.clear()

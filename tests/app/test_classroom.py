@@ -13,6 +13,7 @@ import time
 
 import httpx
 import pytest
+from conftest import wait_for
 from labclient import browser, open_socket, student
 
 from app.web.settings import Settings, SettingsError
@@ -225,3 +226,138 @@ def test_overload_slows_the_scenes_before_the_bikes(server_factory):
     for _ in range(40):
         srv.lab.govern(new_overruns=0, busy_fraction=0.1)
     assert lab3d.rate_hz == pytest.approx(full)
+
+
+# ---- a lesson's server side -------------------------------------------------------------
+def test_the_projector_link_opens_the_students_own_bike_without_a_ghost(classroom):
+    from labclient import LabProbe
+    from labclient import teacher as signed_in
+
+    a = student(classroom)
+    assert a.patch("/api/params", json={"controller": {"kind": "pid", "kp_nm_rad": 1.2}}).status_code == 200
+    public = a.get("/api/state").json()["session_id"]
+    n = len(classroom.lab.registry)
+    t = signed_in(classroom, TOKEN)
+    page = t.get(f"/lab/?session={public}", follow_redirects=False)
+    assert page.status_code == 307
+    assert f"websocket=ws%3A%2F%2F127.0.0.1%3A{classroom.port}%2Flab%3Fsession%3D{public}" in (
+        page.headers["location"])
+    assert t.get(page.headers["location"]).status_code == 200
+    probe = LabProbe(classroom, f"/lab?session={public}", t)
+    try:
+        kp = probe.wait_for(lambda msgs: next((m for m in msgs if m["type"].startswith("Gui") and str(
+            m.get("props", {}).get("label", "")).startswith("Lean gain Kp")), None))
+        assert probe.gui_value(kp["uuid"]) == pytest.approx(1.2)
+    finally:
+        probe.close()
+    assert len(classroom.lab.registry) == n  # no ghost bike
+    a.close()
+    t.close()
+
+
+def test_a_late_joiner_gets_the_class_preset_and_challenge(classroom):
+    with teacher(classroom) as t:
+        r = t.post("/api/teacher/broadcast", json={"params": {"bike": {"ballast_mass_kg": 0.15}},
+                                                   "challenge": "Survive a push"})
+        assert r.status_code == 200
+        late = student(classroom)
+        try:
+            assert late.get("/api/params").json()["bike"]["ballast_mass_kg"] == 0.15
+            sid = late.get("/api/state").json()["session_id"]
+            assert classroom.lab.registry.get(sid).challenge == "Survive a push"
+            assert t.post("/api/teacher/undo").status_code == 200
+            assert late.get("/api/params").json()["bike"]["ballast_mass_kg"] != 0.15
+        finally:
+            late.close()
+            t.post("/api/teacher/restore-defaults")
+
+
+def test_on_loopback_a_plain_lab_browser_is_a_student_and_the_teacher_signs_in(server_factory):
+    srv = server_factory(mode="per_student", token=TOKEN, max_bikes_per_client=10)  # loopback trusted
+    s = student(srv)
+    assert s.get("/api/teacher/sessions").status_code == 401
+    me = s.get("/api/teacher/me").json()
+    assert me == {"signed_in": False, "must_sign_in": True, "mode": "per_student", "prefill": TOKEN}
+    with teacher(srv) as t:
+        t.post("/api/teacher/lock", json={"fields": ["controller.kp_nm_rad"]})
+    r = s.patch("/api/params", json={"controller": {"kp_nm_rad": 2.0}})
+    assert r.status_code == 403 and "locked" in r.json()["detail"]
+    s.close()
+    shared = server_factory(token=TOKEN)
+    assert httpx.get(shared.url + "/api/teacher/me").json()["signed_in"] is True
+
+
+def test_docs_are_served_with_local_swagger_assets(classroom):
+    page = httpx.get(classroom.url + "/docs")
+    assert page.status_code == 200 and "cdn" not in page.text.lower()
+    for asset in ("swagger-ui-bundle.js", "swagger-ui.css"):
+        assert f"/docs-assets/{asset}" in page.text
+        r = httpx.get(f"{classroom.url}/docs-assets/{asset}")
+        assert r.status_code == 200 and len(r.content) > 10000
+    assert 'href="/api/telemetry.csv?seconds=60"' in httpx.get(classroom.url + "/").text
+
+
+def test_names_show_in_the_class_table_not_the_secret(classroom):
+    a = student(classroom)
+    assert a.post("/api/me/name", json={"name": "  Ada   L. "}).status_code == 204
+    assert a.post("/api/me/name", json={"name": ""}).status_code == 422
+    assert a.post("/api/me/name", json={"name": 7}).status_code == 422
+    me = a.get("/api/me").json()
+    assert me["name"] == "Ada L." and me["role"] == "student"
+    with teacher(classroom) as t:
+        rows = {r["session_id"]: r for r in t.get("/api/teacher/sessions").json()}
+    row = rows[me["session_id"]]
+    assert row["name"] == "Ada L." and a.cookies.get("bikelab_seat") not in str(rows)
+    for key in ("controller", "gains", "status", "balanced_s", "largest_push_survived_ns",
+                "challenge_met", "idle_s"):
+        assert key in row
+    a.close()
+
+
+def test_class_controls_and_what_a_reloaded_teacher_page_shows(classroom):
+    a, b = student(classroom), student(classroom)
+    with teacher(classroom) as t:
+        fields = t.get("/api/teacher/fields").json()
+        kp = next(f for f in fields if f["name"] == "controller.kp_nm_rad")
+        assert kp["label"].startswith("Lean gain") and kp["group"]
+        assert t.post("/api/teacher/lock", json={"fields": [kp["name"]]}).status_code == 200
+        t.post("/api/teacher/challenge", json={"text": "Balance 1 s", "balance_s": 1.0})
+        shown = t.get("/api/teacher/class").json()  # what a reload of /teacher shows
+        assert shown["locked"] == [kp["name"]] and shown["challenge"]["text"] == "Balance 1 s"
+        assert t.post("/api/teacher/pause-all").json()["sessions"] >= 3
+        assert a.get("/api/state").json()["paused"] and b.get("/api/state").json()["paused"]
+        t.post("/api/teacher/resume-all")
+        assert not a.get("/api/state").json()["paused"]
+        a.patch("/api/params", json={"controller": {"kd_nm_s_rad": 0.2}})
+        assert t.post("/api/teacher/restore-defaults").status_code == 200
+        assert a.get("/api/params").json()["controller"]["kd_nm_s_rad"] != 0.2
+        t.post("/api/teacher/lock", json={"fields": []})
+        t.post("/api/teacher/challenge", json={"text": ""})
+    a.close()
+    b.close()
+
+
+def test_the_server_measures_who_met_the_challenge(classroom):
+    a, b = student(classroom), student(classroom)
+    b.patch("/api/params", json={"controller": {"kind": "off"}})  # this one falls
+    with teacher(classroom) as t:
+        t.post("/api/teacher/reset-all", json={"lean_deg": 0.0})
+        b.post("/api/reset", json={"lean_deg": 10.0})
+        t.post("/api/teacher/challenge", json={"text": "Survive 0.02 N·s", "balance_s": 2.0,
+                                               "push_ns": 0.02})
+        time.sleep(0.5)
+        a.post("/api/push", json={"impulse_ns": 0.03})
+        ida = a.get("/api/state").json()["session_id"]
+        idb = b.get("/api/state").json()["session_id"]
+
+        def met():
+            rows = {r["session_id"]: r for r in t.get("/api/teacher/sessions").json()}
+            return rows if rows[ida]["challenge_met"] else None
+
+        rows = wait_for(met, timeout_s=10, what="the server to see the challenge met")
+        assert rows[ida]["largest_push_survived_ns"] == pytest.approx(0.03, rel=0.05)
+        assert rows[ida]["balanced_s"] >= 2.0
+        assert not rows[idb]["challenge_met"] and rows[idb]["fallen"]
+        t.post("/api/teacher/challenge", json={"text": ""})
+    a.close()
+    b.close()

@@ -11,7 +11,7 @@ import time
 
 import httpx
 
-from app.web.main import free_port
+from app.web.lifecycle import free_port
 
 
 def port_is_free(port: int) -> bool:
@@ -72,3 +72,27 @@ def test_serve_refuses_bad_flags_in_one_line():
                            capture_output=True, text=True, timeout=60)
         assert r.returncode == 2, argv
         assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, argv
+
+
+def test_the_start_message_names_the_mode_the_teacher_page_and_the_sign_in():
+    port = free_port()
+    env = dict(os.environ, PYTHONUNBUFFERED="1", BIKELAB_TOKEN="Rq4-Zt8wLm2_xKv7NcYb5Hp3")
+    proc = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--port", str(port),
+                             "--mode", "per_student"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        lines = [proc.stdout.readline() for _ in range(3)]
+        text = "".join(lines)
+        assert "Mode: per_student" in text
+        assert f"http://127.0.0.1:{port}/teacher" in text and "sign in with the token" in text
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=15)
+    shared = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--port", str(port)],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        text = "".join(shared.stdout.readline() for _ in range(3))
+        assert "Mode: shared" in text and "no sign-in needed on this machine" in text
+    finally:
+        shared.send_signal(signal.SIGINT)
+        shared.wait(timeout=15)

@@ -4,13 +4,15 @@ cookie, or "this lab is full"), and the API docs with Swagger UI served locally.
 from __future__ import annotations
 
 from pathlib import Path
+from urllib.parse import urlencode
 
 import fastapi_offline
 import viser
 from fastapi import APIRouter, Request, Response
 from fastapi.openapi.docs import get_swagger_ui_html
-from fastapi.responses import FileResponse, HTMLResponse
+from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse
 
+from app.viewer.page import lab_page_html
 from app.web.deps import LabDep, caller_of
 from app.web.seats import SEAT_COOKIE, SeatRefused, new_secret, well_formed
 
@@ -38,13 +40,33 @@ def teacher_page() -> FileResponse:
     return FileResponse(STATIC / "teacher.html")
 
 
+def socket_url(request: Request, session_id: str) -> str:
+    """The relay's URL for one bike, on the host and scheme this page was loaded from."""
+    scheme = "wss" if request.url.scheme == "https" else "ws"
+    return f"{scheme}://{request.headers['host']}/lab?{urlencode({'session': session_id})}"
+
+
 @router.get("/lab")
 @router.get("/lab/")
 def lab_page(request: Request, lab: LabDep) -> Response:
     """viser's client page. With a bike per student it hands out a seat (a cookie) but no
-    bike yet: the bike comes with the page's first 3D connection."""
+    bike yet: the bike comes with the page's first 3D connection.
+
+    ``?session=<public id>`` (the projector) redirects once to the same page with viser's
+    ``websocket`` parameter naming the relay with that session, since viser's client
+    otherwise opens its socket at the page's path without the query. A ``websocket``
+    parameter naming any other server is replaced the same way.
+    """
     caller = caller_of(request)
-    if lab.registry.mode == "per_student" and not request.query_params.get("session"):
+    wanted = request.query_params.get("session")
+    if wanted is not None:
+        target = socket_url(request, wanted)
+        if request.query_params.get("websocket") != target:
+            query = urlencode({"session": wanted, "websocket": target})
+            return RedirectResponse(f"/lab/?{query}", status_code=307)
+    elif "websocket" in request.query_params:
+        return RedirectResponse("/lab/", status_code=307)
+    if lab.registry.mode == "per_student" and not wanted:
         secret = request.cookies.get(SEAT_COOKIE)
         if not well_formed(secret):
             secret = new_secret()
@@ -54,7 +76,7 @@ def lab_page(request: Request, lab: LabDep) -> Response:
                 lab.seats.check_room(caller.address, teacher=caller.is_teacher)
             except SeatRefused as exc:
                 return HTMLResponse(FULL_PAGE.format(reason=exc), status_code=503)
-    return HTMLResponse(VISER_CLIENT.read_text(encoding="utf-8"))
+    return HTMLResponse(lab_page_html())
 
 
 @router.get("/docs")
