@@ -20,11 +20,12 @@ view, plots and panel.
   robot stops answering (unplugged, the emulator gone) the status says so, and it tries
   to connect again every ``RETRY_S`` until it is back, then restores the chosen mode.
 
-A real robot has no true lean: its rows carry NaN there, and the estimate (the robot's
-own in tune mode, the server brain's in passthrough) beside it; nor does it measure its
-current. Its only command is a parameter change: it cannot be pushed, reset, paused,
-stepped, slowed or given a calibration from here (``refusals`` says why, and the Session
-refuses those with that reason). Who may drive it is the web layer's rule.
+A real robot has no true lean, wheel speed or motor torque: its rows carry NaN there,
+and the estimates (the robot's own in tune mode, the server brain's in passthrough) and
+the torque asked for beside them; nor does it measure its current. Its only command is
+a parameter change: it cannot be pushed, reset, paused, stepped, slowed or given a
+calibration from here (``refusals`` says why, and the Session refuses those with that
+reason). Who may drive it is the web layer's rule.
 
 The address checks and the link's errors are in ``app.robot.link``, the values as text
 and the gains file in ``app.robot.gains``. What is left here (about 600 lines) is one
@@ -374,9 +375,9 @@ class SerialRunner:
             self._sink.restart(FIRMWARE_RATE_HZ)
             self._sink.put(Row(  # nothing heard yet
                 t_s=0.0, lean_deg=NAN, lean_est_deg=0.0, gravity_lean_deg=NAN,
-                lean_rate_deg_s=0.0, wheel_speed_rad_s=0.0, wheel_speed_est_rad_s=0.0,
+                lean_rate_deg_s=0.0, wheel_speed_rad_s=NAN, wheel_speed_est_rad_s=0.0,
                 wheel_angle_rad=0.0, pwm_duty=0, in1=0, in2=0, motor_current_a=NAN,
-                motor_torque_nm=0.0, torque_demand_nm=0.0, current_limited=0,
+                motor_torque_nm=NAN, torque_demand_nm=0.0, current_limited=0,
                 push_force_n=NAN, armed=0, fallen=0, watchdog=0).values())
 
     def _advance(self, cycle: int) -> float:
@@ -396,10 +397,10 @@ class SerialRunner:
             self._wheel_angle += tel.wheel_speed_rad_s * dt
             row = Row(
                 t_s=self._t_s, lean_deg=NAN, lean_est_deg=tel.lean_deg, gravity_lean_deg=NAN,
-                lean_rate_deg_s=tel.lean_rate_deg_s, wheel_speed_rad_s=tel.wheel_speed_rad_s,
+                lean_rate_deg_s=tel.lean_rate_deg_s, wheel_speed_rad_s=NAN,
                 wheel_speed_est_rad_s=tel.wheel_speed_rad_s, wheel_angle_rad=self._wheel_angle,
                 pwm_duty=tel.pwm, in1=tel.in1, in2=tel.in2, motor_current_a=NAN,
-                motor_torque_nm=tel.torque_nm, torque_demand_nm=tel.torque_nm,
+                motor_torque_nm=NAN, torque_demand_nm=tel.torque_nm,
                 current_limited=0, push_force_n=NAN, armed=int(tel.armed), fallen=0,
                 watchdog=0)
         if self._sink is not None:
@@ -436,10 +437,10 @@ class SerialRunner:
                 t_s=self._t_s, lean_deg=NAN, lean_est_deg=math.degrees(brain.lean_rad),
                 gravity_lean_deg=math.degrees(brain.gravity_lean_rad),
                 lean_rate_deg_s=math.degrees(brain.lean_rate_rad_s),
-                wheel_speed_rad_s=brain.wheel_speed_rad_s,
+                wheel_speed_rad_s=NAN,
                 wheel_speed_est_rad_s=brain.wheel_speed_rad_s, wheel_angle_rad=self._wheel_angle,
                 pwm_duty=raw.pwm, in1=raw.in1, in2=raw.in2, motor_current_a=NAN,
-                motor_torque_nm=brain.torque_demand_nm, torque_demand_nm=brain.torque_demand_nm,
+                motor_torque_nm=NAN, torque_demand_nm=brain.torque_demand_nm,
                 current_limited=0, push_force_n=NAN,
                 armed=int(bool(raw.flags & 1) and not raw.flags & 2), fallen=0,
                 watchdog=int(bool(raw.flags & 2)))

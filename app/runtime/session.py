@@ -45,6 +45,7 @@ from sim.motor import bridge_mode, bridge_switches
 
 HISTORY_S = 60.0
 _T = INDEX["t_s"]
+_PUSH = INDEX["push_force_n"]
 
 
 class Unsupported(ValueError):
@@ -55,8 +56,9 @@ class Unsupported(ValueError):
 class SessionState:
     """A snapshot for displays, built from the newest row: truth, belief and bridge.
 
-    ``lean_deg`` is the true lean where it is known, else (a real robot) the estimate;
-    a quantity nobody measures is None.
+    ``lean_deg``, ``wheel_speed_rad_s`` and ``motor_torque_nm`` are the truth where it is
+    known, else (a real robot) the estimate and the torque asked for; a quantity nobody
+    measures is None.
     """
 
     session_id: str
@@ -104,6 +106,11 @@ class Experiment:
 
 def _known(x: float) -> float | None:
     return x if math.isfinite(x) else None
+
+
+def _or(truth: float, belief: float) -> float:
+    """What a display shows: the truth where it is known, else what the bike believes."""
+    return truth if math.isfinite(truth) else belief
 
 
 class Session:
@@ -170,7 +177,7 @@ class Session:
         """A shove of ``impulse_ns`` N·s (positive to the left) at the axle or ``height_m``."""
         command = checked(Push, impulse_ns=impulse_ns, height_m=height_m)
         with self.lock:
-            self._notify_on_row = True  # displays hear of it with the first row that has it
+            self._notify_on_row = True  # listeners hear of it with the first row that has it
             try:
                 self._apply(command)
             except Exception:
@@ -243,17 +250,19 @@ class Session:
         link = self.runner.link()
         status, flags = classify(r, controller_off=p.controller.kind == "off",
                                  no_load_speed_rad_s=no_load, paused=self.paused, link=link)
-        lean = r.lean_deg if math.isfinite(r.lean_deg) else r.lean_est_deg
+        lean = _or(r.lean_deg, r.lean_est_deg)
+        wheel = _or(r.wheel_speed_rad_s, r.wheel_speed_est_rad_s)
         push = r.push_force_n if math.isfinite(r.push_force_n) else 0.0
         return SessionState(
             session_id=self.id, t_s=r.t_s, lean_deg=lean, lean_est_deg=r.lean_est_deg,
             gravity_lean_deg=_known(r.gravity_lean_deg), lean_rate_deg_s=r.lean_rate_deg_s,
-            wheel_speed_rad_s=r.wheel_speed_rad_s, wheel_speed_est_rad_s=r.wheel_speed_est_rad_s,
+            wheel_speed_rad_s=wheel, wheel_speed_est_rad_s=r.wheel_speed_est_rad_s,
             wheel_angle_rad=r.wheel_angle_rad, wheel_no_load_speed_rad_s=no_load,
             pwm_duty=r.pwm_duty, in1=r.in1, in2=r.in2,
             bridge=bridge_mode(r.in1, r.in2, r.pwm_duty),
             switches=bridge_switches(r.in1, r.in2, r.pwm_duty),
-            motor_current_a=_known(r.motor_current_a), motor_torque_nm=r.motor_torque_nm,
+            motor_current_a=_known(r.motor_current_a),
+            motor_torque_nm=_or(r.motor_torque_nm, r.torque_demand_nm),
             torque_demand_nm=r.torque_demand_nm, current_limited=bool(r.current_limited),
             push_force_n=push, fallen=bool(r.fallen), armed=bool(r.armed),
             paused=self.paused, speed=self.speed,
@@ -289,21 +298,31 @@ class Session:
             self._latest = values
             self.steps += 1
             self._rows.notify_all()
-        if self._notify_on_row:
+        if self._notify_on_row and values[_PUSH] != 0.0:
             self._notify_on_row = False
             self.notify()
 
     def put_block(self, rows: np.ndarray) -> None:
         if not len(rows):
             return
+        if self._notify_on_row:  # listeners hear of a push while its row is the newest
+            pushed = np.flatnonzero(rows[:, _PUSH] != 0.0)
+            if len(pushed):
+                first = int(pushed[0]) + 1
+                self._extend(rows[:first])
+                self._notify_on_row = False
+                self.notify()
+                rows = rows[first:]
+                if not len(rows):
+                    return
+        self._extend(rows)
+
+    def _extend(self, rows: np.ndarray) -> None:
         with self._rows:
             self.telemetry.extend(rows)
             self._latest = tuple(rows[-1].tolist())
             self.steps += len(rows)
             self._rows.notify_all()
-        if self._notify_on_row:
-            self._notify_on_row = False
-            self.notify()
 
     def restart(self, rate_hz: float) -> None:
         with self._rows:

@@ -105,7 +105,9 @@ def classify(row: Row, *, controller_off: bool, no_load_speed_rad_s: float, paus
     else:
         status = Status.BALANCING
     flags = Flags.NONE
-    wheel = row.wheel_speed_rad_s
+    wheel = row.wheel_speed_rad_s  # the truth, or what the brain has where it is unknown
+    if not math.isfinite(wheel):
+        wheel = row.wheel_speed_est_rad_s
     if math.isfinite(wheel) and abs(wheel) > SATURATION_FRACTION * no_load_speed_rad_s:
         flags |= Flags.WHEEL_SATURATED
     if row.current_limited:

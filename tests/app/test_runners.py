@@ -91,12 +91,13 @@ def test_rows_have_the_row_fields_in_order_and_time_advances(rig):
     assert np.all(np.diff(t) > 0)  # in order, none doubled
     row = Row.of(rows[-1])
     assert row.pwm_duty in range(256) and row.in1 in (0, 1) and row.in2 in (0, 1)
-    assert math.isfinite(row.lean_est_deg) and math.isfinite(row.wheel_speed_rad_s)
+    assert math.isfinite(row.lean_est_deg) and math.isfinite(row.wheel_speed_est_rad_s)
     text = s.telemetry.to_csv(rows)
     assert text.splitlines()[0] == ",".join(FIELDS)
-    if rig.kind == "serial":  # a real robot knows no true lean, nor its current
-        assert np.isnan(rows[:, INDEX["lean_deg"]]).all()
-        assert np.isnan(rows[:, INDEX["motor_current_a"]]).all()
+    if rig.kind == "serial":  # a real robot knows no true lean, wheel speed, torque, current
+        for name in ("lean_deg", "wheel_speed_rad_s", "motor_torque_nm", "motor_current_a"):
+            assert np.isnan(rows[:, INDEX[name]]).all(), name
+        assert np.isfinite(rows[:, INDEX["lean_est_deg"]]).all()
     else:
         assert np.isfinite(rows).all()
 

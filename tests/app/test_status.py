@@ -68,8 +68,10 @@ def test_flags_come_with_any_status_and_render_in_words():
     assert names == ("wheel_saturated", "current_limit", "paused")
     assert render(st, names) == "balancing, wheel saturated, motor at its current limit, paused"
     assert headline(st, names).startswith("**BALANCING** · ⚠ wheel saturated")
-    # An unknown wheel speed (NaN) raises no flag.
+    # An unknown true wheel speed (a real robot): the brain's is used.
     assert status(replace(UPRIGHT, wheel_speed_rad_s=NAN))[1] == Flags.NONE
+    fast = replace(UPRIGHT, wheel_speed_rad_s=NAN, wheel_speed_est_rad_s=0.95 * NO_LOAD)
+    assert status(fast)[1] == Flags.WHEEL_SATURATED
 
 
 def test_every_status_has_words_and_a_headline():
