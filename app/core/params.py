@@ -82,6 +82,7 @@ class FieldInfo:
     beginner: bool = False  # shown up front in a first lesson
     firmware: int | None = None  # index in the robot's parameter table, None: not on the robot
     firmware_choices: tuple[str, ...] = ()  # choices the firmware runs, where fewer than these
+    kinds: tuple[str, ...] = ()  # acts only under these values of its section's kind; () always
 
 
 def _bounds(info) -> tuple[float | None, float | None]:
@@ -128,7 +129,7 @@ def fields(model: type[BaseModel] = LabParams, prefix: str = "",
             info.description or "", choices if kind == "choice" else (),
             label, leaf_group, bool(extra.get("beginner", False)),
             int(firmware) if firmware is not None else None,
-            tuple(extra.get("firmware_choices", ())),
+            tuple(extra.get("firmware_choices", ())), tuple(extra.get("kinds", ())),
         ))
     return out
 

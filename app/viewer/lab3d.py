@@ -25,6 +25,7 @@ import viser
 from app.runtime.pacer import Pacer
 from app.runtime.session import Session, SessionState
 from app.viewer.panel import Panel
+from app.viewer.panel.camera import DEFAULT_VIEW, VIEWS, set_view
 from app.viewer.scene import BikeScene
 
 log = logging.getLogger(__name__)
@@ -32,10 +33,7 @@ log = logging.getLogger(__name__)
 SCENE_HZ = 30.0
 PANEL_EVERY = 3  # plots and readouts at SCENE_HZ / 3 = 10 Hz
 MAX_FAILURES = 90  # a view failing for 3 s in a row is dropped
-# The robot is 15 cm tall: look at it from behind and a little to its right, close up.
-CAMERA_POSITION = (-0.27, -0.2, 0.17)
-CAMERA_LOOK_AT = (0.0, 0.035, 0.085)
-CAMERA_FOV_RAD = 0.75  # 43°
+PUSH_MARKS = 20  # pushes remembered per session, for the plots' event marks
 
 
 @dataclass
@@ -64,7 +62,7 @@ class Lab3D:
         self.period_s = 1.0 / rate_hz
         self.max_rate_hz = rate_hz
         self._tick_times: collections.deque[float] = collections.deque(maxlen=300)
-        # The real-time loop's statistics, shown in every panel (set by the server).
+        # The real-time loop's statistics, shown in the teacher's panel (set by the server).
         self.loop_stats: Callable[[], object] | None = None
         self._loop_text = ""
         self._views: dict[int, ClientView] = {}
@@ -74,6 +72,7 @@ class Lab3D:
         self._started = False
         # Keyed by session id: a client may be handed a per-client view of a session.
         self._pushes: dict[str, tuple[float, float]] = {}  # latest push: (N, when)
+        self._push_times: dict[str, collections.deque[float]] = {}  # simulated times
         self._watched: dict[str, Session] = {}  # sessions we listen to
 
     # ---- lifecycle ------------------------------------------------------------------
@@ -81,9 +80,8 @@ class Lab3D:
         if self._thread is not None:
             return
         cam = self.server.initial_camera
-        cam.position = CAMERA_POSITION
-        cam.look_at = CAMERA_LOOK_AT
-        cam.fov = CAMERA_FOV_RAD
+        cam.position, cam.look_at = VIEWS[DEFAULT_VIEW]
+        cam.fov = 0.75
         cam.near = 0.005
         if not self._started:  # viser has no way to unregister: register once
             self.server.on_client_connect(self._on_connect)
@@ -112,11 +110,7 @@ class Lab3D:
     # ---- clients ----------------------------------------------------------------------
     def _on_connect(self, client: viser.ClientHandle) -> None:
         session = self.session_for_client(client)
-        cam = client.camera
-        cam.position = CAMERA_POSITION
-        cam.look_at = CAMERA_LOOK_AT
-        cam.fov = CAMERA_FOV_RAD
-        cam.near = 0.005
+        set_view(client.camera, DEFAULT_VIEW)
         client.gui.configure_theme(control_width="large", show_share_button=False,
                                    brand_color=(28, 126, 214))
         scene = BikeScene(client.scene)
@@ -138,9 +132,13 @@ class Lab3D:
 
     def _session_changed(self, session: Session) -> None:
         """A session listener: note a push the moment it is made (it lasts ~5 ms)."""
-        force = session.state().push_force_n
-        if force != 0.0:
+        st = session.state()
+        force = st.push_force_n
+        if force != 0.0 and force == force:  # NaN: a runner that cannot push
             self._pushes[session.id] = (force, time.monotonic())
+            marks = self._push_times.setdefault(session.id, collections.deque(maxlen=PUSH_MARKS))
+            if not marks or st.t_s - marks[-1] > 0.05:
+                marks.append(st.t_s)
 
     def _unwatch(self, session: Session) -> None:
         try:
@@ -158,6 +156,7 @@ class Lab3D:
                 return
             session = self._watched.pop(sid, None)
             self._pushes.pop(sid, None)
+            self._push_times.pop(sid, None)
         if session is not None:
             self._unwatch(session)
 
@@ -222,7 +221,8 @@ class Lab3D:
                     view.scene.update(st, params.bike, params.motor.max_torque_nm,
                                       last_push=self._pushes.get(key))
                 if tick % panel_every == 0:
-                    view.panel.refresh(st, loop_text=self._loop_text)
+                    view.panel.refresh(st, loop_text=self._loop_text,
+                                       push_times=tuple(self._push_times.get(key, ())))
                 view.failures = 0
             except Exception:  # one broken view must not freeze the others
                 view.failures += 1

@@ -1,11 +1,16 @@
-"""One client's control panel: the folders of ``app.viewer.panel``'s modules, laid out in tabs.
+"""One client's control panel: the folders of ``app.viewer.panel``'s modules, laid out.
 
-- ``parameters``: a control per schema field, with the readouts that explain them;
-- ``run``: pause, step, speed, push and reset, the status line and the H-bridge table;
-- ``plots``: the live plots;
-- ``experiments``: the IMU calibration and the motor's step response;
-- ``robot``: the serial robot's folder (added by the server when a robot is configured).
+From the top: the status line (and why the wheel keeps turning, when it does), the Run
+folder (``run``: pause, step, speed, push, reset, camera), the plots (``plots``: shared by
+every tab, so they stay in view while parameters change), then the tabs:
 
+- Lab: the beginner's controls (``parameters``: controller, Kp, Kd, Kw, filter α);
+- All parameters: every other schema field, by folder;
+- Experiments (``experiments``): the IMU calibration and the motor's step response;
+- My files (``files``): my CSV, my preset file, reset to defaults; the H-bridge table;
+- Teacher (the teacher's view only): the loop's statistics.
+
+``robot`` adds the serial robot's folder when the server has a robot configured.
 ``Panel.refresh`` is called by the display thread with a fresh ``SessionState``.
 """
 
@@ -18,11 +23,18 @@ import viser
 from app.core.params import ParamError
 from app.runtime.session import Session, SessionState
 from app.viewer.panel.experiments import Experiments
-from app.viewer.panel.parameters import ParameterControls
+from app.viewer.panel.files import MyFiles
+from app.viewer.panel.parameters import ParameterControls, set_text
 from app.viewer.panel.plots import LivePlots
 from app.viewer.panel.run import Readouts, RunControls
+from app.viewer.stability import StabilityPanel
 
 __all__ = ["Panel"]
+
+
+def is_teacher(session) -> bool:
+    """Whether this panel's caller is the teacher (a caller's view says; a bare session is)."""
+    return bool(getattr(session, "operator", True))
 
 
 class Panel:
@@ -31,25 +43,37 @@ class Panel:
     def __init__(self, client: viser.ClientHandle, session: Session) -> None:
         self.client = client
         self.session = session
+        self.teacher = is_teacher(session)
         gui = client.gui
         self.readouts = Readouts(client)
         self.params = ParameterControls(client, session, self.readouts.show_error)
+        self.run = RunControls(client, session, self._guard)
+        self.plots = LivePlots(client, session)
         tabs = gui.add_tab_group()
         with tabs.add_tab("Lab", viser.Icon.BIKE):
-            self.run = RunControls(client, session, self._guard)
-            self.params.build_controller(self._guard)
-            self.plots = LivePlots(client, session)
-            self.readouts.build_bridge()
-        with tabs.add_tab("Parameters", viser.Icon.ADJUSTMENTS):
-            self.params.build_sections()
+            self.params.build_beginner()
+        with tabs.add_tab("All parameters", viser.Icon.ADJUSTMENTS):
+            self.params.build_all(self._guard)
         with tabs.add_tab("Experiments", viser.Icon.FLASK):
             self.experiments = Experiments(client, session, self._guard)
+        with tabs.add_tab("My files", viser.Icon.FILE):
+            self.files = MyFiles(client, session, self._guard, self._notify)
+            self.readouts.build_bridge()
+        with tabs.add_tab("Stability", viser.Icon.CHART_DOTS):
+            self.stability = StabilityPanel(client, session)
+        self.loop_line = None
+        if self.teacher:
+            with tabs.add_tab("Teacher", viser.Icon.SCHOOL):
+                self.loop_line = gui.add_markdown("")
         self.refresh(session.state(), force=True)
 
     @property
     def inputs(self) -> dict:
         """The parameter controls by dotted field name."""
         return self.params.inputs
+
+    def _notify(self, message: str) -> None:
+        self.client.add_notification("Done", message, color="green", auto_close_seconds=4.0)
 
     def _guard(self, fn: Callable) -> Callable:
         """Run a button's action; show a refusal instead of raising into viser."""
@@ -60,11 +84,21 @@ class Panel:
                 self.readouts.show_error(str(exc))
         return wrapped
 
-    def refresh(self, st: SessionState, force: bool = False, loop_text: str = "") -> None:
-        """Readouts and plots from a snapshot; controls follow a parameter change."""
-        self.readouts.refresh(st, getattr(self.session, "challenge", ""))
-        self.run.refresh(st, loop_text)
+    def refresh(self, st: SessionState, force: bool = False, loop_text: str = "",
+                push_times: tuple[float, ...] = ()) -> None:
+        """Readouts and plots from a snapshot; controls follow a parameter change.
+
+        ``loop_text`` (the real-time loop's statistics) shows in the teacher's view only.
+        """
+        params = self.session.params
+        self.readouts.refresh(st, getattr(self.session, "challenge", ""), params)
+        self.run.refresh(st, "")
+        if self.loop_line is not None:
+            set_text(self.loop_line, f"Loop statistics: {loop_text}" if loop_text else "")
+        locked = frozenset(getattr(self.session, "locked", frozenset()))
         if force or self.params.needs_sync(st.params_version):
             self.params.sync(st.params_version)
             self.experiments.refresh()
-        self.plots.refresh()
+        self.params.set_locked(locked, force=False)
+        self.plots.refresh(push_times)
+        self.stability.refresh(st)

@@ -7,6 +7,12 @@ session refuses leaves a message and the control snaps back to the value in forc
 parameters change elsewhere (the HTTP API, another browser), ``sync`` moves the controls
 to follow, unless the learner is in the middle of changing one.
 
+The beginner's fields (``beginner`` in the schema) come up front; the rest sit behind "All
+parameters". A field that does not act under its section's chosen ``kind`` (the schema's
+``kinds``: Kp under ``seed``, ``lqr`` or ``off``) is hidden. A field the teacher locked is
+disabled and says so. Each beginner control has its hint written under it, not only in a
+hover tooltip, so a touch screen shows it too; "Show hints" does the same for the rest.
+
 Callbacks are plain ``def``: viser runs them on its thread pool, concurrently and possibly
 out of order. Each takes the lock and applies the control's *current* value, so the last
 one to run always leaves the newest value in force.
@@ -79,7 +85,10 @@ class ParameterControls:
         self.show_error = show_error
         self.infos = {f.name: f for f in fields()}
         self.inputs: dict[str, Any] = {}
+        self.hints: dict[str, Any] = {}  # hint lines written under controls
         self.lock = threading.Lock()
+        self._shown: dict[str, bool] = {}
+        self._locked: frozenset[str] = frozenset()
         self._synced_version = -1
         self._dirty = True
         self.kp_note = self.lqr_text = self.derived = None
@@ -88,14 +97,25 @@ class ParameterControls:
     def group(self, group: str) -> list[str]:
         return [n for n, f in self.infos.items() if f.group == group]
 
-    def build_controller(self, guard: Callable) -> None:
-        """The controller's folders (the Lab tab)."""
+    def build_beginner(self) -> None:
+        """The few controls a first lesson needs, each with its hint written under it."""
         gui = self.gui
         with gui.add_folder("Controller"):
-            for name in self.group("Controller"):
-                self.add_field(name)
+            for name in (n for n, f in self.infos.items() if f.beginner):
+                self.add_field(name, hint_line=True)
                 if name == "controller.kp_nm_rad":
                     self.kp_note = gui.add_markdown("")
+
+    def build_all(self, guard: Callable) -> None:
+        """Every other field, by group: the controller's folders first."""
+        gui = self.gui
+        self.show_hints = gui.add_checkbox(
+            "Show hints", False, hint="Write each control's explanation under it.")
+        self.show_hints.on_update(lambda e: self._show_all_hints(bool(self.show_hints.value)))
+        rest = [n for n, f in self.infos.items() if not f.beginner]
+        with gui.add_folder("Controller, more"):
+            for name in (n for n in rest if self.infos[n].group == "Controller"):
+                self.add_field(name)
             with gui.add_folder("Timing and limits", expand_by_default=False):
                 for name in self.group("Timing and limits"):
                     self.add_field(name)
@@ -107,19 +127,20 @@ class ParameterControls:
                     "Use the LQR gains as Kp, Kd, Kw",
                     hint="Copy the optimal gains into the PID-plus-wheel controller.")
                 self.lqr_copy.on_click(guard(self._on_copy_lqr))
-
-    def build_sections(self) -> None:
-        """Every other group as a folder (the Parameters tab)."""
-        gui = self.gui
-        groups = dict.fromkeys(f.group for f in self.infos.values())
+        groups = dict.fromkeys(self.infos[n].group for n in rest)
         for title in (g for g in groups if g not in CONTROLLER_GROUPS):
-            with gui.add_folder(title, expand_by_default=title == "Estimator"):
-                for name in self.group(title):
+            with gui.add_folder(title, expand_by_default=False):
+                for name in (n for n in rest if self.infos[n].group == title):
                     self.add_field(name)
                 if title == "Bike":
                     self.derived = gui.add_markdown("")
 
-    def add_field(self, name: str) -> None:
+    def _show_all_hints(self, on: bool) -> None:
+        for name, line in self.hints.items():
+            if not self.infos[name].beginner:
+                line.visible = on and self._shown.get(name, True)
+
+    def add_field(self, name: str, hint_line: bool = False) -> None:
         info = self.infos[name]
         value = self._current_flat()[name]
         label, hint = label_for(info), hint_for(info)
@@ -141,6 +162,7 @@ class ParameterControls:
             handle = gui.add_slider(label, lo, hi, step, value, hint=hint, marks=marks)
         handle.on_update(self._field_callback(name, handle))
         self.inputs[name] = handle
+        self.hints[name] = gui.add_markdown(f"<small>{hint}</small>", visible=hint_line)
 
     def _field_callback(self, name: str, handle) -> Callable:
         def on_update(event: viser.GuiEvent) -> None:
@@ -189,6 +211,7 @@ class ParameterControls:
                 done &= sync_control(handle, flat[name])
         self._dirty = not done
         self._synced_version = version
+        self._show_acting(flat)
         mgl = self._mgl(params)
         kp = params.controller.kp_nm_rad
         note = f"Kp must exceed **{mgl:.2f} N·m/rad** (m·g·l) before anything can balance."
@@ -207,6 +230,34 @@ class ParameterControls:
                 f"({d['fall_time_constant_s'] * 1000:.0f} ms); "
                 f"I_w = {d['wheel_spin_inertia_kgm2']:.2e} kg·m²; "
                 f"motor holds at most {d['static_max_lean_deg']:.1f}° of lean.")
+
+    def _show_acting(self, flat: dict[str, Any]) -> None:
+        """Hide what does not act under the chosen kind; disable what the teacher locked."""
+        hints_on = bool(getattr(getattr(self, "show_hints", None), "value", False))
+        for name, handle in self.inputs.items():
+            info = self.infos[name]
+            section = name.rsplit(".", 1)[0]
+            shown = not info.kinds or flat.get(f"{section}.kind") in info.kinds
+            if self._shown.get(name) != shown:
+                self._shown[name] = shown
+                handle.visible = shown
+                self.hints[name].visible = shown and (info.beginner or hints_on)
+                if name == "controller.kp_nm_rad" and self.kp_note is not None:
+                    self.kp_note.visible = shown
+        self.set_locked(self._locked, force=False)
+
+    def set_locked(self, locked: frozenset[str], force: bool = True) -> None:
+        """Disable the controls the teacher locked (and label them), enable the rest."""
+        if not force and locked == getattr(self, "_locked_shown", None):
+            return
+        self._locked_shown = locked
+        self._locked = locked
+        for name, handle in self.inputs.items():
+            is_locked = name in locked
+            if bool(handle.disabled) != is_locked:
+                handle.disabled = is_locked
+                base = label_for(self.infos[name])
+                handle.label = f"{base} 🔒 locked" if is_locked else base
 
     def _show_lqr(self, params: LabParams) -> None:
         if self.lqr_text is None:

@@ -1,0 +1,72 @@
+"""Camera views: behind, front, side and top, each framing the whole bike and its arrows,
+and a follow mode that keeps the leaning (or fallen) bike in the middle.
+
+The bike pivots on its contact line at the origin and is 15-20 cm tall with its labels;
+a fall tips its top about 10 cm to either side. Each view's point of interest is set a
+little toward the panel's side of the screen (the panel floats on the right), so the
+bike sits in the part of the window the panel does not cover.
+"""
+
+from __future__ import annotations
+
+import math
+
+import viser
+
+# name: (camera position, look-at point), metres, world axes (x forward, y left, z up).
+VIEWS = {
+    "Behind": ((-0.52, -0.16, 0.22), (0.0, -0.07, 0.09)),
+    "Front": ((0.52, 0.16, 0.22), (0.0, 0.07, 0.09)),
+    "Side": ((0.0, -0.6, 0.14), (0.07, 0.0, 0.09)),
+    "Top": ((-0.18, -0.08, 0.62), (0.0, -0.07, 0.04)),
+}
+DEFAULT_VIEW = "Behind"
+FOV_RAD = 0.75  # 43°
+FOLLOW_HEIGHT_M = 0.09  # the point followed: this far up the frame from the contact line
+FOLLOW_STEP_DEG = 0.5  # move the camera only when the lean changed by this much
+
+
+def set_view(camera, name: str) -> None:
+    position, look_at = VIEWS[name]
+    camera.position = position
+    camera.look_at = look_at
+    camera.fov = FOV_RAD
+    camera.near = 0.005
+
+
+class CameraControls:
+    """The camera buttons of one client's panel, and the follow mode's updates."""
+
+    def __init__(self, client: viser.ClientHandle) -> None:
+        self.client = client
+        self.following = False
+        self._followed_lean: float | None = None
+        self.buttons = client.gui.add_button_group(
+            "Camera", (*VIEWS, "Follow"),
+            hint="Look from behind, the front, the side or above; Follow keeps the bike in "
+            "the middle as it leans or falls.")
+        self.buttons.on_click(self._on_click)
+
+    def _on_click(self, event) -> None:
+        name = self.buttons.value
+        if name == "Follow":
+            self.following = True
+            self._followed_lean = None
+            return
+        self.following = False
+        set_view(self.client.camera, name)
+
+    def refresh(self, lean_deg: float) -> None:
+        """In follow mode, aim at the frame as it leans (call at the panel's rate)."""
+        if not self.following or not math.isfinite(lean_deg):
+            return
+        if self._followed_lean is not None and abs(lean_deg - self._followed_lean) < FOLLOW_STEP_DEG:
+            return
+        self._followed_lean = lean_deg
+        lean = math.radians(lean_deg)
+        # Positive lean tips the top toward +y (the bike's left).
+        y, z = FOLLOW_HEIGHT_M * math.sin(lean), FOLLOW_HEIGHT_M * math.cos(lean)
+        cam = self.client.camera
+        with self.client.atomic():
+            cam.look_at = (0.0, y - 0.05, z)
+            cam.position = (-0.5, y - 0.14, z + 0.13)
