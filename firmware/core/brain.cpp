@@ -22,9 +22,20 @@ float LowPass::update(float x, float alpha) {
   return y;
 }
 
+__attribute__((noinline)) void Recip::reset() {
+  d = __builtin_nanf("");
+  r = 0.0f;
+}
+
+__attribute__((noinline)) float Recip::of(float v) {
+  if (v != d) { d = v; r = 1.0f / v; }
+  return r;
+}
+
 void Pid::reset() {
   integral = derivative = prev = last_out = 0.0f;
   has_prev = saturated = false;
+  filter_hz_ = filter_dt_ = filter_a_ = 0.0f;
 }
 
 float Pid::update(float y, float y_rate, float feedforward, float dt, const float* v, float lim) {
@@ -33,8 +44,14 @@ float Pid::update(float y, float y_rate, float feedforward, float dt, const floa
   float raw_rate = y_rate;
   prev = y;
   has_prev = true;
-  float tau = 1.0f / (2.0f * kPi * v[P_CONTROLLER_D_FILTER_HZ]);
-  float a = dt / (dt + tau);
+  float hz = v[P_CONTROLLER_D_FILTER_HZ];
+  if (hz != filter_hz_ || dt != filter_dt_) {  // two divisions, only when the filter changes
+    float tau = 1.0f / (2.0f * kPi * hz);
+    filter_a_ = dt / (dt + tau);
+    filter_hz_ = hz;
+    filter_dt_ = dt;
+  }
+  float a = filter_a_;
   derivative += a * (raw_rate - derivative);
   if (ki > 0.0f) {
     float grow = y * dt;
@@ -74,6 +91,7 @@ void Brain::reset() {
   have_lean_ = have_count_ = false;
   prev_count_ = 0;
   drive_prev_speed_ = 0.0f;
+  for (uint8_t i = 0; i < N_INV; ++i) inv_[i].reset();
   lean_rad = lean_rate_rad_s = wheel_speed_rad_s = torque_nm = 0.0f;
   accel_g[0] = accel_g[1] = 0.0f;
   accel_g[2] = 1.0f;
@@ -132,9 +150,9 @@ BridgeCommand Brain::drive(float torque, float wheel_speed) {
   if (torque < -lim) torque = -lim;
   float ahead = 2.0f * wheel_speed - drive_prev_speed_;
   drive_prev_speed_ = wheel_speed;
-  float volts = torque * r / kt + ke * ahead;
+  float volts = torque * r * inv_[INV_KT].of(kt) + ke * ahead;
   float max_duty = v_[P_CONTROLLER_OUTPUT_LIMIT_PCT] / 100.0f;
-  float duty = supply > 0.0f ? fabsf(volts) / supply : 0.0f;
+  float duty = supply > 0.0f ? fabsf(volts) * inv_[INV_SUPPLY].of(supply) : 0.0f;
   if (duty > max_duty) duty = max_duty;
   uint8_t pwm = (uint8_t)lroundf(duty * 255.0f);
   if (pwm == 0) return BridgeCommand{0, 0, 0};
@@ -148,7 +166,7 @@ BridgeCommand Brain::update(const RawSample& s, float dt) {
     // factory: the six-position values in EEPROM; nominal: 256 counts/g, no bias.
     float sens = nominal ? kAccelLsbPerG : cal.accel_sensitivity[i];
     float bias = nominal ? 0.0f : cal.accel_bias[i];
-    accel_g[i] = ((float)s.accel[i] - bias) / sens;
+    accel_g[i] = ((float)s.accel[i] - bias) * inv_[INV_SENS + i].of(sens);
     gyro[i] = ((float)s.gyro[i] - cal.gyro_bias[i]) * kGyroRadPerDigit;
   }
   lean_rad = estimate(accel_g, gyro, dt);
@@ -157,7 +175,7 @@ BridgeCommand Brain::update(const RawSample& s, float dt) {
   float raw_speed = 0.0f;
   if (have_count_) {
     int32_t delta = (int32_t)((uint32_t)s.encoder - (uint32_t)prev_count_);
-    raw_speed = (float)delta * (2.0f * kPi / v_[P_SENSORS_ENCODER_COUNTS_PER_REV]) / dt;
+    raw_speed = (float)delta * (2.0f * kPi) * inv_[INV_CPR_DT].of(v_[P_SENSORS_ENCODER_COUNTS_PER_REV] * dt);
   }
   prev_count_ = s.encoder;
   have_count_ = true;

@@ -32,6 +32,15 @@ struct Calibration {
   void set_nominal();
 };
 
+// A quotient by a value that seldom changes (a parameter, a calibration): the division
+// (~500 cycles on the AVR, which has no divide instruction) is done again only when the
+// value changes; otherwise a multiply. n / d becomes n * r.of(d).
+struct Recip {
+  float d, r;
+  void reset();  // the first of() divides
+  float of(float v);
+};
+
 // y = a*x + (1-a)*y_prev; the first sample passes straight through.
 struct LowPass {
   float y;
@@ -43,6 +52,7 @@ struct LowPass {
 struct Pid {
   float integral, derivative, prev, last_out;
   bool has_prev, saturated;
+  float filter_hz_, filter_dt_, filter_a_;  // the D filter's coefficient, kept
   void reset();
   // D on the measured rate y_rate (the gyro), low-passed; feedforward joins before the clamp.
   float update(float y, float y_rate, float feedforward, float dt, const float* values,
@@ -81,6 +91,8 @@ class Brain {
   bool have_lean_, have_count_;
   int32_t prev_count_;
   float drive_prev_speed_;  // the speed drive() was last given
+  enum { INV_SENS = 0, INV_KT = 3, INV_SUPPLY = 4, INV_CPR_DT = 5, N_INV = 6 };
+  Recip inv_[N_INV];  // 1/sensitivity x, y, z; 1/k_t; 1/supply; 1/(counts_per_rev·dt)
   uint8_t est_kind_, ctl_kind_;
   Pid pid_;
   TiltCutoff cut_;

@@ -4,16 +4,12 @@
 
 namespace bikelab {
 
-// Four bits at a time from a 16-entry table (32 bytes): a third of the bitwise loop's
-// cycles on the AVR, the same CRC.
-static const uint16_t kCrcNibble[16] = {
-    0x0000, 0x1021, 0x2042, 0x3063, 0x4084, 0x50A5, 0x60C6, 0x70E7,
-    0x8108, 0x9129, 0xA14A, 0xB16B, 0xC18C, 0xD1AD, 0xE1CE, 0xF1EF};
-
+// A byte at a time, without a table (the polynomial's structure: x ^= x >> 4, then three
+// shifted copies), a fifth of the bitwise loop's cycles on the AVR; the same CRC.
 uint16_t crc16_update(uint16_t crc, uint8_t byte) {
-  crc = (uint16_t)((crc << 4) ^ kCrcNibble[(uint8_t)((crc >> 12) ^ (byte >> 4))]);
-  crc = (uint16_t)((crc << 4) ^ kCrcNibble[(uint8_t)((crc >> 12) ^ (byte & 0x0F))]);
-  return crc;
+  uint8_t x = (uint8_t)((crc >> 8) ^ byte);
+  x ^= (uint8_t)(x >> 4);
+  return (uint16_t)((crc << 8) ^ ((uint16_t)x << 12) ^ ((uint16_t)x << 5) ^ x);
 }
 
 uint16_t crc16(const char* data, size_t n) {
