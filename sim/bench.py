@@ -1,30 +1,42 @@
 """The reaction wheel on the bench: the frame held still, the wheel spun by its motor.
 
-``spin_up`` integrates I_w·ω̇ = τ(ω) for a ``MotorModel`` whose pins are already set.
-With the frame fixed, ω is both the wheel's speed and its speed relative to the frame,
-so the motor's net torque (drive, back-EMF, friction: sim/motor.py) is all there is.
+``spin_up`` integrates I_w·ω̇ = τ(ω) for a ``MotorModel``. With the frame fixed, ω is both
+the wheel's speed and its speed relative to the frame, so the motor's net torque (drive,
+back-EMF, friction: sim/motor.py) is all there is. The pins are either held as they were
+set, or set again every control period by ``drive(ω)`` (a brain that reads the wheel's
+speed, e.g. to keep the current within a limit, as the firmware does).
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 
 from sim.motor import MotorModel
 
+Drive = Callable[[float], tuple[int, int, int]]  # wheel speed (rad/s) -> (in1, in2, pwm)
+
 
 def spin_up(model: MotorModel, inertia_kgm2: float, duration_s: float, dt_s: float = 1e-4,
-            points: int = 200) -> tuple[np.ndarray, np.ndarray]:
+            points: int = 200, drive: Drive | None = None,
+            drive_period_s: float = 0.005) -> tuple[np.ndarray, np.ndarray]:
     """(t, ω) from rest over ``duration_s``, about ``points`` samples of them (rad/s).
 
     The midpoint rule is second order, so dt = 0.1 ms is far below a plot's resolution.
+    With ``drive``, the pins are set from ``drive(ω)`` at t = 0 and every
+    ``drive_period_s`` after (held in between, like the Arduino's outputs).
     """
     if not inertia_kgm2 > 0.0:
         raise ValueError("the wheel's inertia must be positive")
     steps = max(1, round(duration_s / dt_s))
     every = max(1, steps // points)
+    per_drive = max(1, round(drive_period_s / dt_s))
     t_out, w_out = [0.0], [0.0]
     omega = 0.0
     for k in range(1, steps + 1):
+        if drive is not None and (k - 1) % per_drive == 0:
+            model.set_pins(*drive(omega))
         half = omega + 0.5 * dt_s * model.net_torque(omega) / inertia_kgm2
         omega += dt_s * model.net_torque(half) / inertia_kgm2
         if k % every == 0 or k == steps:

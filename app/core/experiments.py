@@ -21,6 +21,7 @@ import numpy as np
 
 from app.core.params import LabParams
 from control.calibration import POSITIONS, Calibration, accel_six_position, gyro_still, mean3
+from control.driver import MotorConstants, TorqueDriver
 from sim.bench import spin_up
 from sim.imu import ACCEL_NOMINAL_LSB_PER_G, GYRO_NOMINAL_DPS_PER_LSB, Gy80
 from sim.motor import PWM_MAX, MotorModel, document_step_response, step_response, time_constant_s
@@ -137,12 +138,17 @@ def pwm_for_volts(volts: float, motor: MotorParams) -> int:
 
 def run_step_response(motor: MotorParams, inertia_kgm2: float, volts: float,
                       keep_current_limit: bool = False, duration_s: float | None = None,
-                      dt_s: float = 1e-4, points: int = 200) -> StepResponse:
+                      dt_s: float = 1e-4, points: int = 200,
+                      control_hz: float = 200.0) -> StepResponse:
     """Step the bridge to the PWM for ``volts`` and spin the wheel up (sim/bench.py).
 
     The frame is held still, so ω is both the wheel's speed and its speed relative to
-    the frame. The document's formula ignores the current limit; by default so does
-    this run (a bench supply, no firmware clamp), so the curves can be compared.
+    the frame. The document's formula knows no current limit; by default neither does
+    this run (a bench supply straight onto the bridge), so the curves can be compared.
+    With ``keep_current_limit`` the brain's driver (control/driver.py) sets the duty every
+    control period, never above the step's and never so high that the current passes
+    ``current_limit_a`` at the wheel's measured speed: the firmware's limit, which the
+    L298 itself does not have.
     """
     if not (math.isfinite(volts) and volts > 0.0):
         raise ValueError("volts must be a positive number")
@@ -152,13 +158,21 @@ def run_step_response(motor: MotorParams, inertia_kgm2: float, volts: float,
     if pwm == 0:
         raise ValueError("that voltage rounds to PWM 0: the motor would not move")
     applied_v = pwm / PWM_MAX * motor.supply_v
-    sim_motor = motor if keep_current_limit else motor.model_copy(
-        update={"current_limit_a": math.inf})
     tau_m = time_constant_s(motor, inertia_kgm2)
     duration = duration_s if duration_s is not None else 5.0 * tau_m
-    model = MotorModel(sim_motor)
+    model = MotorModel(motor, dt_s)
     model.set_pins(1, 0, pwm)
-    t, sim = spin_up(model, inertia_kgm2, duration, dt_s, points)
+    drive = None
+    if keep_current_limit:
+        driver = TorqueDriver(MotorConstants(motor.k_t_nm_a, motor.k_e_v_s_rad,
+                                             motor.resistance_ohm, motor.supply_v,
+                                             motor.current_limit_a), 100.0)
+
+        def drive(omega: float) -> tuple[int, int, int]:
+            held = driver.command(math.inf, omega)  # the most torque the limit allows
+            return (1, 0, min(pwm, held.pwm)) if held.in1 else (0, 0, 0)
+
+    t, sim = spin_up(model, inertia_kgm2, duration, dt_s, points, drive, 1.0 / control_hz)
     consistent = step_response(t, applied_v, motor, inertia_kgm2)
     document = document_step_response(t, applied_v, motor, inertia_kgm2)
     final = float(consistent[-1] / (1.0 - math.exp(-t[-1] / tau_m)))

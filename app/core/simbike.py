@@ -100,6 +100,7 @@ class SimBike:
         self.plant = SimPlant(p.bike, p.motor, p.sensors, p.physics, self.rng, lean_deg)
         self.calibration = boot_calibration(self.plant, p)
         self.brain = Brain(brain_config(p, self.calibration))
+        self._rates_of: tuple = (None, 0.0, 0)
 
     @property
     def dt_control(self) -> float:
@@ -113,9 +114,20 @@ class SimBike:
 
     def step(self) -> None:
         """Read sensors, run the brain, write the pins, run physics for one period."""
-        command = self.brain.update(self.plant.read(), self.dt_control)
+        _, dt, steps = self._rates()
+        command = self.brain.update(self.plant.read(), dt)
         self.plant.command(command.in1, command.in2, command.pwm)
-        self.plant.advance(self.steps_per_control)
+        self.plant.advance(steps)
+
+    def _rates(self) -> tuple:
+        """(params, dt_control, steps_per_control), worked out again whenever ``params`` is
+        another object (a parameter set is frozen, so the pair cannot go stale): the hot
+        path is spared two property calls a period."""
+        rates = self._rates_of
+        if rates[0] is not self.params:
+            p = self.params
+            rates = self._rates_of = (p, 1.0 / p.controller.rate_hz, p.steps_per_control)
+        return rates
 
     def row(self) -> Row:
         """The period just run, as telemetry records it (takes the pushes' impulse)."""
