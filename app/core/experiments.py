@@ -19,6 +19,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from app.core.actions import Calibrate, bounds
 from app.core.params import LabParams
 from control.calibration import POSITIONS, Calibration, accel_six_position, gyro_still, mean3
 from control.driver import MotorConstants, TorqueDriver
@@ -39,7 +40,7 @@ JIG_POSE: dict[str, tuple[str, float]] = {
     "z_up": ("x", 0.0),
     "z_down": ("x", math.pi),
 }
-SAMPLES_MIN, SAMPLES_MAX = 1, 20000
+SAMPLES_MIN, SAMPLES_MAX = (int(x) for x in bounds(Calibrate, "samples_per_position"))
 
 
 @dataclass(frozen=True)

@@ -78,12 +78,11 @@ class _Outbox:
 
 
 class _Hosted:
+    """One bike in the worker: its runner and the rows it has not sent yet."""
+
     def __init__(self, runner: InProcessRunner) -> None:
         self.runner = runner
         self.outbox = _Outbox()
-
-    def tick(self, period: float) -> int:
-        return self.runner.tick(period)
 
 
 class _Worker:
@@ -92,7 +91,8 @@ class _Worker:
         self.data = data
         self.send_lock = threading.Lock()
         self.bikes: dict[str, _Hosted] = {}
-        self.order: list[_Hosted] = []
+        self.hosted: list[tuple[str, _Hosted]] = []
+        self.order: list[InProcessRunner] = []
         self.done: list[tuple[int, Any]] = []  # acknowledgements of commands just applied
         self.due: list[tuple[int, Any]] = []  # ... sent after one more tick has run
         self.done_lock = threading.Lock()
@@ -107,7 +107,7 @@ class _Worker:
     def tick(self, period: float) -> int:
         """Called by the loop after every bike: send this tick's batch."""
         heads, rows = [], []
-        for sid, b in list(self.bikes.items()):
+        for sid, b in self.hosted:  # a snapshot: the command thread replaces, never mutates
             with b.runner.lock:
                 out, b.outbox.rows = b.outbox.rows, []
                 restarted, b.outbox.restarted = b.outbox.restarted, 0.0
@@ -141,13 +141,17 @@ class _Worker:
             b = _Hosted(InProcessRunner(params, seed, lean_deg))
             calibration = b.runner.start(b.outbox)
             self.bikes[sid] = b
-            self.order = [x.runner for x in self.bikes.values()]
+            self._listed()
             return calibration
         if command == "remove":
             if self.bikes.pop(sid, None) is not None:
-                self.order = [x.runner for x in self.bikes.values()]
+                self._listed()
             return None
         return self.bikes[sid].runner.apply(command)
+
+    def _listed(self) -> None:
+        self.hosted = list(self.bikes.items())
+        self.order = [b.runner for _, b in self.hosted]
 
     def run(self) -> None:
         sys.setswitchinterval(0.001)
