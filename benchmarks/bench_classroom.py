@@ -61,11 +61,11 @@ class Student:
     async def open(self) -> None:
         r = await self.http.get("/lab/")
         r.raise_for_status()
-        self.session_id = self.http.cookies.get("bikelab_session", "")
+        self.secret = self.http.cookies.get("bikelab_seat", "")  # the seat's capability
 
     async def scene(self, stop: asyncio.Event) -> None:
         url = self.base.replace("http", "ws") + "/lab"
-        cookie = f"bikelab_session={self.session_id}"
+        cookie = f"bikelab_seat={self.secret}"
         async with websockets.connect(url, subprotocols=[f"viser-v{viser.__version__}"],
                                       additional_headers={"Cookie": cookie},
                                       max_size=None) as ws:
@@ -110,7 +110,10 @@ class Student:
 async def run(args) -> dict:
     port = free_port()
     env = dict(os.environ, BIKELAB_TOKEN=TOKEN, BIKELAB_MODE="per_student",
-               BIKELAB_MAX_SESSIONS=str(args.students + 5))
+               BIKELAB_MAX_SESSIONS=str(args.students + 5),
+               # Every simulated student comes from 127.0.0.1: lift the per-address caps.
+               BIKELAB_MAX_BIKES_PER_CLIENT=str(args.students + 5),
+               BIKELAB_MAX_SOCKETS_PER_CLIENT=str(4 * args.students + 10))
     if args.sim_process is not None:
         env["BIKELAB_SIM_PROCESS"] = "1" if args.sim_process else "0"
     server = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--port", str(port)],
@@ -136,6 +139,7 @@ async def run(args) -> dict:
             await asyncio.sleep(5.0)  # everyone connected and warm
             for s in students:
                 s.pose_updates = 0
+                s.session_id = (await s.http.get("/api/me")).json()["session_id"] or ""
             await c.post("/api/teacher/reset-all", headers=teacher, json={"lean_deg": 0})
             proc.cpu_percent()
             workers = proc.children()  # the bikes' own process, if they run in one

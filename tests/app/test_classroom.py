@@ -243,6 +243,10 @@ def test_the_projector_link_opens_the_students_own_bike_without_a_ghost(classroo
     assert f"websocket=ws%3A%2F%2F127.0.0.1%3A{classroom.port}%2Flab%3Fsession%3D{public}" in (
         page.headers["location"])
     assert t.get(page.headers["location"]).status_code == 200
+    assert t.get(f"/lab/?session={public}&view=projector&websocket=ws://127.0.0.1:{classroom.port}"
+                 f"/lab?session%3D{public}%26view%3Dprojector").status_code == 200  # the page's own
+    elsewhere = t.get(f"/lab/?session={public}&websocket=ws://evil.example/lab", follow_redirects=False)
+    assert elsewhere.status_code == 307 and "evil" not in elsewhere.headers["location"]
     probe = LabProbe(classroom, f"/lab?session={public}", t)
     try:
         kp = probe.wait_for(lambda msgs: next((m for m in msgs if m["type"].startswith("Gui") and str(

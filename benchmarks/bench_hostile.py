@@ -1,0 +1,309 @@
+"""One hostile client beside ten students: do the students notice?
+
+It starts ``bikelab serve --mode per_student`` on loopback as its own process, then runs,
+in this process, ten students, each from a loopback address of its own (127.0.0.11 ...),
+as a classroom's laptops would be. Each student opens /lab/, holds its 3D view through the
+relay (viser's protocol) and a telemetry socket at 30 Hz, and reads /api/state ten times
+a second, timing each read.
+
+Phases of ``--seconds`` each, quiet and hostile in turn (``--rounds`` pairs, then a last
+quiet one), so that drift in the machine's load hits both. In a hostile phase one client
+(127.0.0.99, in a process of its own) meanwhile:
+- keeps trying to hold 200 telemetry sockets at 60 Hz and 50 relay connections (the
+  per-address cap closes all but a few at once, with 1013);
+- sends bodies of 10 MB to /api/params and /api/preset, back to back (refused with 413
+  from the Content-Length, unread), and chunked 2 MB bodies (refused at 1 MB).
+
+It prints, per phase, the students' /api/state latency (median, p90), the real-time loop's
+achieved rate (from /api/health), the students' bikes' real-time factor (simulated time
+over wall time), and what the hostile client got; then the hostile phases against the
+quiet ones (the median over phases of each figure), with the target: within 10%.
+
+    .venv/bin/python benchmarks/bench_hostile.py --seconds 20 --rounds 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import os
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import time
+
+import httpx
+import msgspec
+import viser
+import websockets
+from viser import _messages
+
+TOKEN = "hostile-bench-Zq7xLp3mVt9K"
+STUDENTS = 10
+HOSTILE = "127.0.0.99"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+async def ws_connect(port: int, local: str, path: str, cookie: str | None = None, **kw):
+    """A WebSocket from the loopback address ``local`` (each client an address of its own)."""
+    s = socket.socket()
+    s.bind((local, 0))
+    s.setblocking(False)
+    try:
+        await asyncio.get_running_loop().sock_connect(s, ("127.0.0.1", port))
+    except OSError:
+        s.close()
+        raise
+    headers = {"Cookie": cookie} if cookie else {}
+    return await websockets.connect(f"ws://127.0.0.1:{port}{path}", sock=s, max_size=None,
+                                    additional_headers=headers, open_timeout=10, **kw)
+
+
+class Student:
+    def __init__(self, port: int, index: int) -> None:
+        self.port = port
+        self.local = f"127.0.0.{11 + index}"
+        self.http = httpx.AsyncClient(base_url=f"http://127.0.0.1:{port}", timeout=10,
+                                      transport=httpx.AsyncHTTPTransport(local_address=self.local))
+        self.latencies: list[float] = []
+        self.errors = 0
+        self.secret = ""
+
+    async def open(self) -> None:
+        r = await self.http.get("/lab/")
+        r.raise_for_status()
+        self.secret = self.http.cookies.get("bikelab_seat", "")
+
+    async def scene(self, stop: asyncio.Event) -> None:
+        ws = await ws_connect(self.port, self.local, "/lab", f"bikelab_seat={self.secret}",
+                              subprotocols=[f"viser-v{viser.__version__}"])
+        camera = _messages.ViewerCameraMessage(
+            wxyz=(1.0, 0.0, 0.0, 0.0), position=(-0.5, 0.0, 0.1), fov=1.0, near=0.01,
+            far=100.0, image_height=720, image_width=1280, look_at=(0.0, 0.0, 0.08),
+            up_direction=(0.0, 0.0, 1.0))
+        await ws.send(msgspec.msgpack.encode(camera.as_serializable_dict()))
+        async with ws:
+            while not stop.is_set():
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(ws.recv(), timeout=1.0)
+
+    async def telemetry(self, stop: asyncio.Event) -> None:
+        async with await ws_connect(self.port, self.local, "/api/telemetry?hz=30",
+                                    f"bikelab_seat={self.secret}") as ws:
+            while not stop.is_set():
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(ws.recv(), timeout=1.0)
+
+    async def reads(self, stop: asyncio.Event) -> None:
+        while not stop.is_set():
+            t0 = time.perf_counter()
+            try:
+                r = await self.http.get("/api/state")
+                if r.status_code != 200:
+                    self.errors += 1
+                else:
+                    self.latencies.append(time.perf_counter() - t0)
+            except httpx.HTTPError:
+                self.errors += 1
+            await asyncio.sleep(0.1)
+
+
+class Hostile:
+    def __init__(self, port: int) -> None:
+        self.port = port
+        self.counts = {"sockets_refused": 0, "sockets_held_max": 0, "bodies_sent": 0,
+                       "bodies_413": 0, "relays_refused": 0}
+        self._held = 0
+
+    async def hold_socket(self, stop: asyncio.Event, path: str, **kw) -> None:
+        while not stop.is_set():
+            try:
+                ws = await ws_connect(self.port, HOSTILE, path, **kw)
+            except (OSError, websockets.WebSocketException, TimeoutError):
+                await asyncio.sleep(0.05)
+                continue
+            held = False
+            try:
+                while not stop.is_set():
+                    await asyncio.wait_for(ws.recv(), timeout=1.0)
+                    if not held:  # accepted and streaming, not just accepted to be closed
+                        held = True
+                        self._held += 1
+                        self.counts["sockets_held_max"] = max(self.counts["sockets_held_max"],
+                                                              self._held)
+            except TimeoutError:
+                continue
+            except websockets.ConnectionClosed as exc:
+                key = "relays_refused" if path.startswith("/lab") else "sockets_refused"
+                if exc.rcvd is not None and exc.rcvd.code in (1008, 1013):
+                    self.counts[key] += 1
+                await asyncio.sleep(0.05)
+            finally:
+                self._held -= held
+                with contextlib.suppress(Exception):
+                    await ws.close()
+
+    async def bodies(self, stop: asyncio.Event) -> None:
+        big = b"{" + b" " * (10 * 1024 * 1024) + b"}"
+        transport = httpx.AsyncHTTPTransport(local_address=HOSTILE)
+        async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{self.port}", timeout=10,
+                                     transport=transport) as c:
+            i = 0
+            while not stop.is_set():
+                i += 1
+                try:
+                    if i % 2:
+                        r = await c.patch("/api/params", content=big,
+                                          headers={"content-type": "application/json"})
+                    else:
+                        async def chunks():
+                            for _ in range(16):
+                                yield b" " * (128 * 1024)
+
+                        r = await c.post("/api/preset", content=chunks(),
+                                         headers={"content-type": "application/json"})
+                    self.counts["bodies_413"] += r.status_code == 413
+                except httpx.HTTPError:
+                    pass  # the server stopped reading: that is the point
+                self.counts["bodies_sent"] += 1
+
+    def tasks(self, stop: asyncio.Event) -> list[asyncio.Task]:
+        ts = [asyncio.create_task(self.hold_socket(stop, "/api/telemetry?hz=60")) for _ in range(200)]
+        ts += [asyncio.create_task(self.hold_socket(
+            stop, "/lab", subprotocols=[f"viser-v{viser.__version__}"])) for _ in range(50)]
+        ts.append(asyncio.create_task(self.bodies(stop)))
+        return ts
+
+
+async def hostile_child(port: int, seconds: float) -> None:
+    """The hostile client, in a process of its own (its own interpreter and event loop, as
+    another machine would be): runs for ``seconds`` and prints what it got as JSON."""
+    hostile = Hostile(port)
+    stop = asyncio.Event()
+    tasks = hostile.tasks(stop)
+    await asyncio.sleep(seconds)
+    stop.set()
+    await asyncio.gather(*tasks, return_exceptions=True)
+    print(msgspec.json.encode(hostile.counts).decode(), flush=True)
+
+
+async def sim_times(admin: httpx.AsyncClient) -> dict[str, float]:
+    rows = (await admin.get("/api/teacher/sessions",
+                            headers={"Authorization": f"Bearer {TOKEN}"})).json()
+    return {r["session_id"]: r["t_s"] for r in rows if r["session_id"] != "main"}
+
+
+async def phase(name: str, seconds: float, students: list[Student], admin: httpx.AsyncClient,
+                hostile: bool) -> dict:
+    for s in students:
+        s.latencies.clear()
+    t_sim0 = await sim_times(admin)
+    t0 = time.monotonic()
+    child = None
+    if hostile:
+        child = await asyncio.create_subprocess_exec(
+            sys.executable, __file__, "--hostile-child", str(admin.base_url.port), str(seconds),
+            stdout=asyncio.subprocess.PIPE)
+    hz = []
+    while time.monotonic() - t0 < seconds:
+        await asyncio.sleep(min(2.0, seconds / 5))
+        hz.append((await admin.get("/api/health")).json()["loop"]["achieved_hz"])
+    t_sim1 = await sim_times(admin)
+    wall = time.monotonic() - t0
+    counts = {}
+    if child is not None:
+        out, _ = await child.communicate()
+        counts = msgspec.json.decode(out.strip().splitlines()[-1]) if out.strip() else {}
+    lat = sorted(x for s in students for x in s.latencies)
+    rtf = [(t_sim1[k] - t_sim0[k]) / wall for k in t_sim0 if k in t_sim1]
+    return {
+        "phase": name,
+        "state_latency_ms_median": 1000 * statistics.median(lat),
+        "state_latency_ms_p90": 1000 * lat[int(0.9 * (len(lat) - 1))],
+        "reads": len(lat),
+        "loop_hz_median": statistics.median(hz),
+        "real_time_factor_min": min(rtf),
+        "real_time_factor_median": statistics.median(rtf),
+        "hostile": counts,
+    }
+
+
+async def run(args) -> list[dict]:
+    port = free_port()
+    env = dict(os.environ, BIKELAB_TOKEN=TOKEN, BIKELAB_MODE="per_student")
+    server = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--port", str(port)],
+                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{port}", timeout=10) as admin:
+            for _ in range(300):
+                try:
+                    if (await admin.get("/api/health")).status_code == 200:
+                        break
+                except httpx.HTTPError:
+                    pass
+                await asyncio.sleep(0.1)
+            students = [Student(port, i) for i in range(STUDENTS)]
+            for s in students:
+                await s.open()
+            stop = asyncio.Event()
+            background = [asyncio.create_task(fn(stop)) for s in students
+                          for fn in (s.scene, s.telemetry, s.reads)]
+            await asyncio.sleep(5.0)  # everyone connected and warm
+            results = []
+            for i in range(args.rounds):  # quiet and hostile alternate: drift hits both
+                results.append(await phase(f"quiet {i + 1}", args.seconds, students, admin, False))
+                results.append(await phase(f"hostile {i + 1}", args.seconds, students, admin, True))
+            results.append(await phase(f"quiet {args.rounds + 1}", args.seconds, students, admin,
+                                       False))
+            stop.set()
+            await asyncio.gather(*background, return_exceptions=True)
+            for s in students:
+                await s.http.aclose()
+            return results
+    finally:
+        server.send_signal(signal.SIGINT)
+        try:
+            server.wait(15)
+        except subprocess.TimeoutExpired:
+            server.kill()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=20.0, help="length of each phase")
+    ap.add_argument("--rounds", type=int, default=2, help="quiet/hostile pairs (then one quiet)")
+    ap.add_argument("--hostile-child", nargs=2, metavar=("PORT", "SECONDS"),
+                    help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.hostile_child:
+        asyncio.run(hostile_child(int(args.hostile_child[0]), float(args.hostile_child[1])))
+        return
+    results = asyncio.run(run(args))
+    keys = ("state_latency_ms_median", "state_latency_ms_p90", "reads", "loop_hz_median",
+            "real_time_factor_min", "real_time_factor_median")
+    print(f"{'':28s}" + "".join(f"{r['phase']:>14s}" for r in results))
+    for k in keys:
+        print(f"{k:28s}" + "".join(f"{r[k]:14.3f}" for r in results))
+    quiet = [r for r in results if r["phase"].startswith("quiet")]
+    hostile = [r for r in results if r["phase"].startswith("hostile")]
+    for r in hostile:
+        print(f"{r['phase']} client got: {r['hostile']}")
+    for k in ("state_latency_ms_median", "loop_hz_median", "real_time_factor_median"):
+        base = statistics.median(r[k] for r in quiet)
+        hot = statistics.median(r[k] for r in hostile)
+        change = hot / base - 1
+        print(f"{k}: hostile {hot:.3f} vs quiet {base:.3f} (medians of the phases): "
+              f"{100 * change:+.1f}% ({'within' if abs(change) <= 0.10 else 'OUTSIDE'} 10%)")
+    print(f"load average {os.getloadavg()}")
+
+
+if __name__ == "__main__":
+    main()
