@@ -76,8 +76,9 @@ class BikeParams(Section):
         "Height of that frame's centre of mass above the ground.",
         label="Frame centre-of-mass height")
     frame_inertia_kgm2: float = P(
-        7.64e-4, 1e-5, 0.05, 1e-5, "kg·m²",
-        "The frame's own roll inertia about its centre of mass.",
+        7.98e-4, 1e-5, 0.05, 1e-5, "kg·m²",
+        "The frame's own roll inertia about its centre of mass, the motor's stator included "
+        "(its ½·m·r² about the shaft, 3.4e-5 for a 37D).",
         label="Frame roll inertia")
     ballast_mass_kg: float = P(
         0.09, 0.0, 1.0, 0.01, "kg",

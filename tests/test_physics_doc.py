@@ -32,18 +32,19 @@ def test_robot_table():
     """#robot: the derived values of the default robot."""
     assert D["total_mass_kg"] == pytest.approx(0.733, abs=5e-4)
     assert D["com_height_m"] * 100 == pytest.approx(8.74, abs=5e-3)
-    assert D["pivot_inertia_kgm2"] == pytest.approx(6.72e-3, abs=5e-6)
+    assert D["pivot_inertia_kgm2"] == pytest.approx(6.76e-3, abs=5e-6)
     assert D["gravity_moment_nm"] == pytest.approx(0.628, abs=5e-4)
     assert D["wheel_spin_inertia_kgm2"] == pytest.approx(2.75e-4, abs=5e-7)
-    assert D["unstable_pole_rad_s"] == pytest.approx(9.67, abs=5e-3)
-    assert D["fall_time_constant_s"] == pytest.approx(0.103, abs=5e-4)
+    assert D["unstable_pole_rad_s"] == pytest.approx(9.64, abs=5e-3)
+    assert D["fall_time_constant_s"] == pytest.approx(0.104, abs=5e-4)
     assert D["fall_lean_deg"] == pytest.approx(33.7, abs=0.05)
-    assert fall_time_s(BIKE, math.radians(5), math.radians(30)) == pytest.approx(0.2571, abs=5e-5)
-    # The frame lumps four parts: 0.49 kg at 0.0859 m, own inertia 7.64e-4 kg·m².
+    assert fall_time_s(BIKE, math.radians(5), math.radians(30)) == pytest.approx(0.2577, abs=5e-5)
+    # The frame lumps four parts: 0.49 kg at 0.0859 m, own inertia 7.98e-4 kg·m² (the
+    # chassis's 2.3e-4 and the motor stator's ½·m·r² about its shaft, 0.2 kg at r = 18.5 mm).
     parts = [(0.06, 0.02), (0.15, 0.07), (0.08, 0.08), (0.20, 0.12)]
     mass = sum(m for m, _ in parts)
     com = sum(m * h for m, h in parts) / mass
-    own = 2.3e-4 + sum(m * (h - com) ** 2 for m, h in parts)
+    own = 2.3e-4 + 0.5 * 0.20 * 0.0185**2 + sum(m * (h - com) ** 2 for m, h in parts)
     assert (mass, round(com, 4), round(own, 6)) == (
         pytest.approx(BIKE.frame_mass_kg), BIKE.frame_com_height_m, BIKE.frame_inertia_kgm2)
 
@@ -70,7 +71,7 @@ def test_imu_kinematic_figures():
     lam2 = D["unstable_pole_rad_s"] ** 2
     assert BIKE.imu_height_m * lam2 / 9.81 == pytest.approx(0.76, abs=5e-3)
     extra = BIKE.imu_height_m * 0.1 / BIKE.pivot_inertia_kgm2
-    assert extra == pytest.approx(1.19, abs=5e-3)
+    assert extra == pytest.approx(1.18, abs=5e-3)
     assert math.degrees(math.atan(extra / 9.81)) == pytest.approx(7, abs=0.5)
 
 
@@ -96,9 +97,9 @@ def test_lqr_figures():
     """#lqr: gains, poles, and the default pid_wheel gains rounded from them."""
     a, b, k = lqr_design()
     gains = -k[0]
-    assert gains == pytest.approx([2.964, 0.309, 0.00100], abs=5e-4)
+    assert gains == pytest.approx([2.964, 0.310, 0.00100], abs=5e-4)
     poles = sorted(closed_loop_poles(a, b, k).real)
-    assert poles == pytest.approx([-31.5, -9.55, -1.13], abs=0.03)  # as the page rounds
+    assert poles == pytest.approx([-31.4, -9.55, -1.13], abs=0.05)  # as the page rounds
     c = LabParams().controller
     assert (c.kp_nm_rad, c.kd_nm_s_rad, c.kw_nm_s_rad) == (
         round(gains[0], 2), round(gains[1], 2), round(gains[2], 3))
@@ -130,9 +131,9 @@ def test_lqr_delay_margin_is_32_ms():
 def test_recovery_bound():
     """#recovery: τ_max/(J_p·λ), the lean it allows at rest, the impulse at the axle."""
     omega = D["recovery_limit_rad_s"]
-    assert omega == pytest.approx(1.65, abs=5e-3)
-    assert math.degrees(omega / D["unstable_pole_rad_s"]) == pytest.approx(9.8, abs=0.05)
-    assert D["static_max_lean_deg"] == pytest.approx(9.8, abs=0.05)
+    assert omega == pytest.approx(1.64, abs=5e-3)
+    assert math.degrees(omega / D["unstable_pole_rad_s"]) == pytest.approx(9.76, abs=5e-3)
+    assert D["static_max_lean_deg"] == pytest.approx(9.81, abs=5e-3)
     assert D["pivot_inertia_kgm2"] * omega / BIKE.wheel_axle_height_m == pytest.approx(0.092,
                                                                                      abs=5e-4)
 
@@ -147,10 +148,10 @@ def test_integration_accuracy(rate_hz, error_pct):
 
 
 def test_a_braked_wheel_slows_the_fall():
-    """#wheel: braked at full duty, 5° to 30° in 0.259 s against the coasting 0.257 s."""
+    """#wheel: braked at full duty, 5° to 30° in 0.260 s against the coasting 0.258 s."""
     braked = pymunk_crossing_time_s(BIKE, MOTOR, (1, 1, 255))
-    assert braked == pytest.approx(0.259, abs=5e-4)
-    assert fall_time_s(BIKE, math.radians(5), math.radians(30)) == pytest.approx(0.257, abs=5e-4)
+    assert braked == pytest.approx(0.260, abs=5e-4)
+    assert fall_time_s(BIKE, math.radians(5), math.radians(30)) == pytest.approx(0.258, abs=5e-4)
 
 
 def mean_wheel_speed(offset_deg: float, seconds: float = 20.0, last_s: float = 5.0) -> float:
