@@ -21,11 +21,10 @@ class CapacityError(RuntimeError):
     """No room for another session."""
 
 
-def _close(session) -> None:
-    """Let a bike that lives elsewhere (in the bikes' process) free itself there."""
-    close = getattr(session, "close", None)
-    if close is not None:
-        close()
+def _close(session: Session | None) -> None:
+    """Let a bike free what its runner holds (its place in the bikes' process)."""
+    if session is not None:
+        session.close()
 
 
 class SessionRegistry:

@@ -93,14 +93,13 @@ def test_per_student_server_with_bikes_in_their_own_process(server_factory):
     assert srv.lab.simhost is not None and srv.lab.simhost.running
     with httpx.Client(base_url=srv.url, timeout=10) as c:
         r = c.get("/lab/")
-        assert r.status_code == 200 and "bikelab_session" in c.cookies
-        sid = c.cookies["bikelab_session"]
-        assert wait_for(lambda: c.get("/api/state").json()["t_s"] > 0.3)
-        state = c.get("/api/state").json()
-        assert state["session_id"] == sid and not state["fallen"]
+        assert r.status_code == 200 and "bikelab_seat" in c.cookies  # a seat of its own
         r = c.patch("/api/params", json={"controller": {"kp_nm_rad": 3.2}})
         assert r.status_code == 200
-        assert c.get("/api/state").json()["params_version"] == 1
+        assert wait_for(lambda: c.get("/api/state").json()["t_s"] > 0.3)
+        state = c.get("/api/state").json()
+        assert state["session_id"] != "main" and not state["fallen"]  # its own bike
+        assert state["params_version"] == 1
         assert c.patch("/api/params", json={"controller": {"kp_nm_rad": -1}}).status_code == 422
         assert c.post("/api/push", json={"impulse_ns": 0.02}).status_code == 200
         c.post("/api/pause")
