@@ -154,7 +154,7 @@ def test_a_braked_wheel_slows_the_fall():
     assert fall_time_s(BIKE, math.radians(5), math.radians(30)) == pytest.approx(0.258, abs=5e-4)
 
 
-def mean_wheel_speed(offset_deg: float, seconds: float = 20.0, last_s: float = 5.0) -> float:
+def mean_wheel_speed(offset_deg: float, seconds: float = 30.0, last_s: float = 5.0) -> float:
     p = with_assignments(LabParams(), [f"bike.imu_offset_deg={offset_deg}"])
     bike = SimBike(p, seed=0)
     speeds = []
@@ -168,15 +168,16 @@ def mean_wheel_speed(offset_deg: float, seconds: float = 20.0, last_s: float = 5
 
 
 def test_crooked_imu_standing_wheel_speed():
-    """#wheel-speed: φ̇_s = −Kp·δ/(Kw − b), about 56 rad/s per degree, measured ±2 rad/s
-    around it (the default sensors' other errors add about −2 rad/s of their own)."""
+    """#wheel-speed: φ̇_s = −Kp·δ/(Kw − b), about 56 rad/s per degree; measured over
+    seconds 25–30, −58.3 rad/s at +1°, +54.3 at −1° and −1.7 at 0° (the default sensors'
+    other errors)."""
     c = LabParams().controller
     predicted = -c.kp_nm_rad * math.radians(1.0) / (c.kw_nm_s_rad - MOTOR.viscous_friction_nm_s_rad)
     assert predicted == pytest.approx(-56.2, abs=0.05)
     plus, minus, zero = mean_wheel_speed(1.0), mean_wheel_speed(-1.0), mean_wheel_speed(0.0)
+    assert (plus, minus, zero) == pytest.approx((-58.3, 54.3, -1.7), abs=0.06)
     assert plus == pytest.approx(predicted + zero, abs=1.0)
     assert minus == pytest.approx(-predicted + zero, abs=1.0)
-    assert abs(zero) < 3.0
 
 
 def test_angle_only_control_lets_a_crooked_imus_wheel_run_away():
