@@ -18,10 +18,17 @@ case "${1:-}" in
   --pil) FLAG="-DBIKELAB_PIL" ;;
   *) echo "build.sh: unknown option ${1} (expected nothing or --pil)" >&2; exit 2 ;;
 esac
-if [ -n "$FLAG" ]; then OUT=${OUT:-$HERE/build/pil}; else OUT=${OUT:-$HERE/build/avr}; fi
-FLASH_MAX=28672
+if [ -n "$FLAG" ]; then
+  # The emulator loads no bootloader: the whole 32 KB is the limit. The USART driver and its
+  # buffers come on top of the Micro's build; the stack's high-water mark is measured in the
+  # emulator instead (tests/firmware/test_pil.py).
+  OUT=${OUT:-$HERE/build/pil}; FLASH_MAX=32768; STACK_RESERVE=${STACK_RESERVE:-384}
+  LIMIT="the ATmega32U4's"
+else
+  OUT=${OUT:-$HERE/build/avr}; FLASH_MAX=28672; STACK_RESERVE=${STACK_RESERVE:-512}
+  LIMIT="the Micro's"
+fi
 RAM_MAX=2560
-STACK_RESERVE=${STACK_RESERVE:-512}
 
 for tool in avr-gcc avr-g++ avr-size avr-objcopy; do
   command -v $tool >/dev/null || { echo "build.sh: $tool not found (apt-get install gcc-avr avr-libc)" >&2; exit 2; }
@@ -77,6 +84,6 @@ echo "ram:   $ram of $RAM_MAX bytes ($((100 * ram / RAM_MAX))%), $((RAM_MAX - ra
 echo "hex:   $OUT/bikelab.hex"
 echo "elf:   $OUT/bikelab.elf"
 status=0
-[ "$flash" -le "$FLASH_MAX" ] || { echo "build.sh: flash over the Micro's limit" >&2; status=1; }
+[ "$flash" -le "$FLASH_MAX" ] || { echo "build.sh: flash over $LIMIT limit" >&2; status=1; }
 [ $((ram + STACK_RESERVE)) -le "$RAM_MAX" ] || { echo "build.sh: RAM leaves less than $STACK_RESERVE B for the stack" >&2; status=1; }
 exit $status

@@ -17,8 +17,10 @@ import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
-FIRMWARE = Path(__file__).resolve().parents[1]
-HERE = FIRMWARE / "pil"
+HERE = Path(__file__).resolve().parent
+# The firmware tree to build (its build.sh, core/ and bikelab/): this one, or another
+# checkout's (BIKELAB_PIL_FIRMWARE), built into BIKELAB_PIL_BUILD.
+FIRMWARE = Path(os.environ.get("BIKELAB_PIL_FIRMWARE", HERE.parent)).resolve()
 BUILD = Path(os.environ.get("BIKELAB_PIL_BUILD", FIRMWARE / "build" / "pil"))
 F_CPU = 16_000_000
 EEPROM_SIZE = 1024
@@ -68,6 +70,37 @@ def build(out: Path | None = None) -> tuple[Path, Path]:
     return elf, lib
 
 
+def sized_symbols(elf: Path) -> dict[str, tuple[int, int]]:
+    """Function (address, size) by demangled name (without LTO's clone suffixes)."""
+    out = subprocess.run(["avr-nm", "-C", "-S", str(elf)], capture_output=True, text=True,
+                         check=True).stdout
+    table: dict[str, tuple[int, int]] = {}
+    for line in out.splitlines():
+        parts = line.split(" ", 3)
+        if len(parts) == 4 and parts[0] and parts[2] in ("T", "t"):
+            table.setdefault(parts[3].split(" [clone")[0], (int(parts[0], 16), int(parts[1], 16)))
+    return table
+
+
+# The USART's driver in the Arduino core: what the PIL build runs where the Micro's runs the
+# USB CDC driver (Serial_). Its cycles are reported apart.
+LINK_DRIVER = ("HardwareSerial::write(unsigned char)", "Print::write(unsigned char const*, unsigned int)",
+               "HardwareSerial::_tx_udr_empty_irq()", "HardwareSerial::available()",
+               "HardwareSerial::read()", "HardwareSerial::availableForWrite()",
+               "__vector_25", "__vector_26", "__vector_27")
+
+
+def data_symbols(elf: Path) -> dict[str, int]:
+    """Data-space addresses of the linker's symbols (__bss_end and the like)."""
+    out = subprocess.run(["avr-nm", str(elf)], capture_output=True, text=True, check=True).stdout
+    table = {}
+    for line in out.splitlines():
+        parts = line.split()
+        if len(parts) == 3 and parts[2].startswith("_") and int(parts[0], 16) >= 0x800000:
+            table[parts[2]] = int(parts[0], 16) - 0x800000
+    return table
+
+
 def symbols(elf: Path) -> dict[str, int]:
     """Function addresses by demangled name (without LTO's clone suffixes)."""
     nm = shutil.which("avr-nm")
@@ -111,12 +144,14 @@ def _load(lib: Path) -> ctypes.CDLL:
         "pil_eeprom_get": (I, [P, ctypes.c_char_p, I]),
         "pil_eeprom_set": (I, [P, ctypes.c_char_p, I]),
         "pil_cycles": (U64, [P]),
+        "pil_ram": (None, [P, U32, ctypes.c_char_p, U32, I]),
         "pil_state": (I, [P]),
         "pil_encoder": (ctypes.c_int32, [P]),
         "pil_set_encoder": (None, [P, ctypes.c_int32]),
         "pil_marks": (None, [P, U32, U32, U32, U32]),
         "pil_profile": (None, [P, I, ctypes.POINTER(U32)]),
-        "pil_work": (U32, [P, ctypes.POINTER(U32), ctypes.POINTER(U32), U32]),
+        "pil_link_ranges": (None, [P, ctypes.POINTER(U32), ctypes.POINTER(U32), U32]),
+        "pil_work": (U32, [P, ctypes.POINTER(U32), ctypes.POINTER(U32), ctypes.POINTER(U32), U32]),
     }
     for name, (res, args) in sig.items():
         f = getattr(c, name)
@@ -164,6 +199,9 @@ class Board:
         if not self._p:
             raise PilError(f"simavr could not load {elf}")
         self.elf = Path(elf)
+        data = data_symbols(self.elf)
+        self._bss_end = data.get("__bss_end", data.get("_end", 0x100))
+        self._paint()
         if eeprom is not None:
             self.set_eeprom(eeprom)
         self._in1 = ctypes.c_int()
@@ -177,6 +215,36 @@ class Board:
         except KeyError as exc:
             raise PilError(f"{elf} lacks the symbol {exc} the cycle count needs") from None
         self._c.pil_marks(self._p, *self.marks)
+        sized = sized_symbols(self.elf)
+        ranges = [sized[n] for n in LINK_DRIVER if n in sized]
+        lo = (ctypes.c_uint32 * len(ranges))(*[a for a, _ in ranges])
+        hi = (ctypes.c_uint32 * len(ranges))(*[a + n for a, n in ranges])
+        self._c.pil_link_ranges(self._p, lo, hi, len(ranges))
+
+    RAM_START, RAM_END = 0x100, 0xAFF  # the ATmega32U4's 2.5 KB of SRAM
+    PAINT = 0xA5
+
+    def _paint(self) -> None:
+        """Fill the SRAM above the variables with a pattern: what the stack overwrites of it
+        is the stack's high-water mark (stack_used)."""
+        n = self.RAM_END + 1 - self._bss_end
+        self._c.pil_ram(self._p, self._bss_end, bytes([self.PAINT]) * n, n, 1)
+
+    def stack_used(self) -> int:
+        """Bytes of SRAM the stack has reached so far (from the top down)."""
+        n = self.RAM_END + 1 - self._bss_end
+        buf = ctypes.create_string_buffer(n)
+        self._c.pil_ram(self._p, self._bss_end, buf, n, 0)
+        raw = buf.raw
+        k = 0
+        while k < n and raw[k] == self.PAINT:
+            k += 1
+        return n - k
+
+    @property
+    def stack_free(self) -> int:
+        """SRAM between the variables and the deepest the stack has been."""
+        return self.RAM_END + 1 - self._bss_end - self.stack_used()
 
     def close(self) -> None:
         if self._p:
@@ -263,10 +331,12 @@ class Board:
         self._c.pil_profile(self._p, 1 if on else 0, buf)
         return {2 * i: v for i, v in enumerate(buf) if v}
 
-    def work(self) -> list[tuple[int, int]]:
-        """(control, protocol) cycles of each control period finished since the last call."""
+    def work(self) -> list[tuple[int, int, int]]:
+        """(control, protocol, link driver) cycles of each control period finished since the
+        last call; the link driver's are part of the other two."""
         n = 1 << 16
         w = (ctypes.c_uint32 * n)()
         p = (ctypes.c_uint32 * n)()
-        got = self._c.pil_work(self._p, w, p, n)
-        return [(w[i], p[i]) for i in range(got)]
+        k = (ctypes.c_uint32 * n)()
+        got = self._c.pil_work(self._p, w, p, k, n)
+        return [(w[i], p[i], k[i]) for i in range(got)]

@@ -96,6 +96,12 @@ typedef struct pil {
   uint64_t proto_accum;  // protocol cycles since the last period began
   uint32_t* proto_log;   // protocol cycles folded into each period
   uint32_t* profile;     // cycles per flash word while profiling (NULL: off)
+  // code ranges [lo, hi) of the host link's driver (the USART's, in this build): their
+  // cycles inside the windows above are logged apart, per period
+  uint32_t link_lo[16], link_hi[16];
+  uint32_t n_link;
+  uint64_t link_accum;
+  uint32_t* link_log;
 } pil_t;
 
 // --- TWI slaves -------------------------------------------------------------------------
@@ -425,6 +431,7 @@ pil_t* pil_new(const char* elf_path) {
   p->work_cap = 1u << 20;
   p->work_log = (uint32_t*)calloc(p->work_cap, sizeof(uint32_t));
   p->proto_log = (uint32_t*)calloc(p->work_cap, sizeof(uint32_t));
+  p->link_log = (uint32_t*)calloc(p->work_cap, sizeof(uint32_t));
   drive_inputs(p);
   return p;
 }
@@ -447,6 +454,8 @@ void pil_free(pil_t* p) {
   avr_terminate(p->avr);
   free(p->work_log);
   free(p->proto_log);
+  free(p->link_log);
+  free(p->profile);
   free(p);
 }
 
@@ -455,6 +464,15 @@ void pil_profile(pil_t* p, int on, uint32_t* out) {
   if (out && p->profile) memcpy(out, p->profile, 16384 * sizeof(uint32_t));
   free(p->profile);
   p->profile = on ? (uint32_t*)calloc(16384, sizeof(uint32_t)) : NULL;
+}
+
+// The AVR's data space (registers, I/O, SRAM), read or written as a debugger would.
+void pil_ram(pil_t* p, uint32_t addr, uint8_t* buf, uint32_t n, int write) {
+  uint32_t end = p->avr->ramend + 1u;
+  for (uint32_t i = 0; i < n && addr + i < end; ++i) {
+    if (write) p->avr->data[addr + i] = buf[i];
+    else buf[i] = p->avr->data[addr + i];
+  }
 }
 
 uint64_t pil_cycles(pil_t* p) { return p->avr->cycle; }
@@ -477,10 +495,16 @@ void pil_marks(pil_t* p, uint32_t start_pc, uint32_t end_pc, uint32_t byte_pc, u
   p->work_n = 0;
 }
 
-uint32_t pil_work(pil_t* p, uint32_t* work, uint32_t* proto, uint32_t max) {
+void pil_link_ranges(pil_t* p, const uint32_t* lo, const uint32_t* hi, uint32_t n) {
+  p->n_link = n > 16 ? 16 : n;
+  for (uint32_t i = 0; i < p->n_link; ++i) { p->link_lo[i] = lo[i]; p->link_hi[i] = hi[i]; }
+}
+
+uint32_t pil_work(pil_t* p, uint32_t* work, uint32_t* proto, uint32_t* link, uint32_t max) {
   uint32_t n = p->work_n < max ? p->work_n : max;
   memcpy(work, p->work_log, n * sizeof(uint32_t));
   memcpy(proto, p->proto_log, n * sizeof(uint32_t));
+  memcpy(link, p->link_log, n * sizeof(uint32_t));
   p->work_n = 0;
   return n;
 }
@@ -495,9 +519,11 @@ static inline void on_pc(pil_t* p, uint32_t pc) {
       if (p->work_n < p->work_cap) {
         p->work_log[p->work_n] = (uint32_t)(now - p->period_start);
         p->proto_log[p->work_n] = (uint32_t)p->proto_accum;
+        p->link_log[p->work_n] = (uint32_t)p->link_accum;
         ++p->work_n;
       }
       p->proto_accum = 0;
+      p->link_accum = 0;
     }
   } else if (pc == p->mark_pc[2]) {
     if (!p->in_proto && !p->in_period) { p->in_proto = 1; p->proto_start = now; }
@@ -533,8 +559,12 @@ int pil_step(pil_t* p, uint32_t cycles, int32_t encoder_target) {
     uint64_t c_before = avr->cycle;
     int state = avr_run(avr);
     if (state == cpu_Done || state == cpu_Crashed) return state;
-    if (p->profile && (p->in_period || p->in_proto))
-      p->profile[(pc_before >> 1) & 0x3FFF] += (uint32_t)(avr->cycle - c_before);
+    if (p->in_period || p->in_proto) {
+      uint32_t spent = (uint32_t)(avr->cycle - c_before);
+      if (p->profile) p->profile[(pc_before >> 1) & 0x3FFF] += spent;
+      for (uint32_t i = 0; i < p->n_link; ++i)
+        if (pc_before >= p->link_lo[i] && pc_before < p->link_hi[i]) { p->link_accum += spent; break; }
+    }
     if (marks) on_pc(p, avr->pc);
   }
   while (n_edges) { encoder_edge(p, dir); --n_edges; }

@@ -100,25 +100,31 @@ class Budget:
 
     control: list[int] = field(default_factory=list)  # sensor read .. next poll of the link
     protocol: list[int] = field(default_factory=list)  # host lines handled in that period
+    link: list[int] = field(default_factory=list)  # of both, in the USART's driver
 
     def total(self) -> list[int]:
         return [c + p for c, p in zip(self.control, self.protocol, strict=True)]
 
     def summary(self) -> dict:
-        tot = sorted(self.total())
-        ctl = sorted(self.control)
+        tot = self.total()
         if not tot:
             return {"periods": 0}
+        order = sorted(range(len(tot)), key=tot.__getitem__)
+        med, worst = order[len(order) // 2], order[-1]
+        ctl = sorted(self.control)
+        without = sorted(t - k for t, k in zip(tot, self.link, strict=True))
         return {
             "periods": len(tot),
             "period_cycles": PERIOD_CYCLES,
-            "median_cycles": tot[len(tot) // 2],
-            "max_cycles": tot[-1],
-            "median_pct": 100.0 * tot[len(tot) // 2] / PERIOD_CYCLES,
-            "max_pct": 100.0 * tot[-1] / PERIOD_CYCLES,
+            "median_cycles": tot[med],
+            "max_cycles": tot[worst],
+            "median_pct": round(100.0 * tot[med] / PERIOD_CYCLES, 2),
+            "max_pct": round(100.0 * tot[worst] / PERIOD_CYCLES, 2),
             "control_median_cycles": ctl[len(ctl) // 2],
             "control_max_cycles": ctl[-1],
             "protocol_max_cycles": max(self.protocol),
+            "link_driver_max_cycles": max(self.link),
+            "without_link_driver_max_cycles": without[-1],
         }
 
 
@@ -239,8 +245,9 @@ class PilBike:
         self._take_output()
         work = board.work()
         if work:
-            self.budget.control.extend(w for w, _ in work)
-            self.budget.protocol.extend(p for _, p in work)
+            self.budget.control.extend(w for w, _, _ in work)
+            self.budget.protocol.extend(p for _, p, _ in work)
+            self.budget.link.extend(k for _, _, k in work)
 
     def _hold_sensors(self) -> None:
         """The bike held still by hand: each chip latches at its own rate."""
@@ -281,6 +288,12 @@ class PilBike:
         else:
             raise PilError(f"no READY within {BOOT_LIMIT_S} s of emulated boot")
         self.boot_s = self.held_s
+        ready = [f for f in self.replies if f.verb == "READY"][-1]
+        fields = dict(a.split("=", 1) for a in ready.args if "=" in a)
+        if "proto" in fields:  # the version handshake the host makes before anything else
+            answer = self.request("HELLO", fields["proto"], held=True)[-1]
+            if answer.verb != "READY":
+                raise PilError(f"HELLO {fields['proto']}: {answer.body()}")
 
     def release(self) -> None:
         """Let go of the bike: lock-step from here, the body's time from 0."""
