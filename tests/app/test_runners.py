@@ -23,6 +23,7 @@ from app.runtime.runner import Runner
 from app.runtime.session import Session, Unsupported
 from app.runtime.status import Status, render
 from app.runtime.worker import SimHost
+from control.calibration import Calibration
 
 KINDS = ("in_process", "worker", "serial")
 ALL_COMMANDS = {actions.Push, actions.Reset, actions.Pause, actions.Resume, actions.Step,
@@ -204,3 +205,18 @@ def test_a_push_reaches_the_rows_and_the_listeners(rig):
     assert wait_for(lambda: heard, timeout_s=2.0) and heard[0] > 0
     assert wait_for(lambda: s.history(0.5)[:, INDEX["push_force_n"]].max()
                     * s.dt_control == pytest.approx(0.03, rel=1e-6), timeout_s=2.0)
+
+
+def test_a_calibration_is_given_to_the_brain_where_the_runner_takes_it(rig):
+    s = rig.session
+    new = Calibration((250.0, 251.0, 252.0), (1.0, -2.0, 3.0), (0.5, 0.0, -0.5), source="test")
+    if rig.kind == "serial":  # it calibrates itself
+        with pytest.raises(Unsupported, match="calibrates itself"):
+            s.apply_calibration(new)
+        assert s.calibration.source == "robot"
+        return
+    s.apply_calibration(new)
+    assert s.calibration == new
+    with pytest.raises(ValueError):
+        s.apply_calibration("not a calibration")
+    assert advancing(s, 0.1)  # the brain runs on with it
