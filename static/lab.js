@@ -10,6 +10,8 @@
 // 4. The 3D view's WebSocket carries the page's ?session=<id> (and ?view), so a projector
 //    opened on a student's bike shows that bike: viser's client connects to the page's
 //    address without its query unless told otherwise by ?websocket=.
+// 5. A student with a bike of their own types a name (or seat) on first opening the lab;
+//    the teacher's table shows it.
 (() => {
   "use strict";
   const root = document.documentElement;
@@ -85,4 +87,91 @@
   window.addEventListener("click", () => setTimeout(healPlots, 300), true);
   setInterval(healPlots, 1000);
   window.bikelabHealPlots = healPlots;
+
+  // ---- 5. the student's name -----------------------------------------------------------
+  async function askName() {
+    if (query.get("session") || view) return; // a projector or the teacher's view
+    let me;
+    try {
+      me = await (await fetch("/api/me", { credentials: "same-origin" })).json();
+    } catch (e) {
+      return;
+    }
+    if (me.mode !== "per_student" || me.role !== "student" || me.name) return;
+    const form = document.createElement("form");
+    form.id = "bikelab-name";
+    form.innerHTML = `<label for="bikelab-name-input">Your name (or seat), for your teacher</label>
+      <input id="bikelab-name-input" maxlength="40" autocomplete="name" required>
+      <button type="submit">Start</button><p class="bikelab-name-error" role="alert"></p>`;
+    form.onsubmit = async (e) => {
+      e.preventDefault();
+      const name = form.querySelector("input").value.trim();
+      let r;
+      for (let tries = 0; tries < 20; tries++) { // 409: the bike comes with the 3D view's socket
+        r = await fetch("/api/me/name", {
+          method: "POST", credentials: "same-origin",
+          headers: { "content-type": "application/json" }, body: JSON.stringify({ name }),
+        });
+        if (r.status !== 409) break;
+        await new Promise((ok) => setTimeout(ok, 1000));
+      }
+      if (r.ok) form.remove();
+      else form.querySelector(".bikelab-name-error").textContent =
+        "That name was not taken: " + ((await r.json().catch(() => ({}))).detail || r.status);
+    };
+    document.body.appendChild(form);
+    form.querySelector("input").focus();
+  }
+  if (document.readyState === "loading") document.addEventListener("DOMContentLoaded", askName);
+  else askName();
+
+  // ---- 3. projector: the bike, the status and the plots, large ----------------------------
+  // Controls are hidden (a projector is watched, not used) and the panel widened, so the
+  // bike and two plots fill the screen. The panel's parts are found by their titles.
+  function byText(text) {
+    return document.evaluate(`//*[normalize-space(text())='${text}' and not(self::label)]`,
+      document, null, XPathResult.FIRST_ORDERED_NODE_TYPE, null).singleNodeValue;
+  }
+  function floating(el) {
+    for (let e = el; e && e !== document.body; e = e.parentElement) {
+      const pos = getComputedStyle(e).position;
+      if (pos === "absolute" || pos === "fixed") return e;
+    }
+    return null;
+  }
+  function tidyProjector() {
+    for (const title of ["Run"]) {
+      const legend = byText(title);
+      const folder = legend && legend.parentElement && legend.parentElement.closest(".mantine-Paper-root");
+      if (folder) folder.classList.add("bikelab-hidden");
+    }
+    const tabs = document.querySelector('[role="tablist"]');
+    if (tabs) {
+      let group = tabs.parentElement;
+      while (group && group.parentElement && !group.querySelector('[role="tabpanel"]')) group = group.parentElement;
+      if (group) group.classList.add("bikelab-hidden");
+      const panel = floating(tabs);
+      if (panel) panel.classList.add("bikelab-wide");
+    }
+  }
+  if (view === "projector") {
+    let queued = false; // at most twice a second: the panel changes ten times a second
+    new MutationObserver(() => {
+      if (queued) return;
+      queued = true;
+      setTimeout(() => { queued = false; tidyProjector(); }, 500);
+    }).observe(document.documentElement, { childList: true, subtree: true });
+  }
+
+  // ---- touch screens: hints written under the controls -------------------------------------
+  if (root.classList.contains("bikelab-touch")) {
+    const tick = setInterval(() => {
+      const label = [...document.querySelectorAll("label")].find((l) => l.textContent.trim() === "Show hints");
+      const box = label && document.getElementById(label.getAttribute("for"));
+      if (box && box.type === "checkbox") {
+        if (!box.checked) box.click();
+        clearInterval(tick);
+      }
+    }, 1000);
+  }
 })();

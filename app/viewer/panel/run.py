@@ -50,9 +50,21 @@ def bridge_table(switches: tuple[int, int, int, int], bridge: str, in1: int, in2
     return "\n".join(lines)
 
 
-def status_markdown(st: SessionState) -> str:
-    return (f"{headline(st.condition, st.flags)}  \nt = {st.t_s:.1f} s · lean {st.lean_deg:+.1f}° "
+def gains_line(params) -> str:
+    """The controller and the gains that act under it, e.g. 'pid_wheel: Kp 2.96 · Kd 0.310 · Kw 0.0010'."""
+    c = params.controller
+    parts = {"pid": (("Kp", c.kp_nm_rad, 2), ("Ki", c.ki_nm_rad_s, 2), ("Kd", c.kd_nm_s_rad, 3)),
+             "pid_wheel": (("Kp", c.kp_nm_rad, 2), ("Ki", c.ki_nm_rad_s, 2),
+                           ("Kd", c.kd_nm_s_rad, 3), ("Kw", c.kw_nm_s_rad, 4)),
+             "seed": (("c", c.seed_gain_pwm_deg2, 1),)}.get(c.kind, ())
+    gains = " · ".join(f"{name} {value:.{digits}f}" for name, value, digits in parts)
+    return f"Controller **{c.kind}**" + (f": {gains}" if gains else "")
+
+
+def status_markdown(st: SessionState, params=None) -> str:
+    text = (f"{headline(st.condition, st.flags)}  \nt = {st.t_s:.1f} s · lean {st.lean_deg:+.1f}° "
             f"(estimate {st.lean_est_deg:+.1f}°) · wheel {st.wheel_speed_rad_s:+.0f} rad/s")
+    return text + (f"  \n{gains_line(params)}" if params is not None else "")
 
 
 def standing_wheel_note(st: SessionState, params) -> str:
@@ -160,7 +172,7 @@ class Readouts:
                                          auto_close_seconds=6.0)
 
     def refresh(self, st: SessionState, challenge: str, params=None) -> None:
-        set_text(self.status, status_markdown(st))
+        set_text(self.status, status_markdown(st, params))
         if params is not None:
             set_text(self.note, standing_wheel_note(st, params))
         if self.bridge is not None:
