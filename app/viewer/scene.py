@@ -20,6 +20,7 @@ import numpy as np
 import viser
 
 from app.runtime.session import SessionState
+from app.runtime.status import Status
 from sim.params import BikeParams
 
 ALUMINIUM = (196, 200, 206)
@@ -196,7 +197,7 @@ class BikeScene:
         self._update_push(st, bike, now)
         self._update_torque(-st.motor_torque_nm, max_torque_nm)
         self._set_once("fallen", st.fallen, self._paint_frame)
-        self._set_once("status", st.status, self._show_status)
+        self._set_once("status", (st.condition, st.status), self._show_status)
 
     def _moved(self, key: str, value: float, threshold: float) -> bool:
         """True (and remembered) when ``value`` differs from the last one sent by more
@@ -216,8 +217,9 @@ class BikeScene:
         for part in self._frame_parts:
             part.color = FALLEN_RED if fallen else ALUMINIUM
 
-    def _show_status(self, status: str) -> None:
-        self.status.text = status.upper() if status.startswith("fallen") else status
+    def _show_status(self, shown: tuple[Status, str]) -> None:
+        condition, words = shown
+        self.status.text = words.upper() if condition is Status.FALLEN else words
 
     def _update_push(self, st: SessionState, bike: BikeParams, now: float) -> None:
         if st.push_force_n != 0.0:
