@@ -97,8 +97,11 @@ class LabProbe:
         probe._zstd = zstandard.ZstdDecompressor()
         probe._thread = threading.Thread(target=probe._read, daemon=True)
         probe._thread.start()
-        probe.send(_messages.ViewerCameraMessage(
-            wxyz=(1.0, 0.0, 0.0, 0.0), position=(-0.5, 0.0, 0.1), fov=1.0, near=0.01,
-            far=100.0, image_height=720, image_width=1280, look_at=(0.0, 0.0, 0.08),
-            up_direction=(0.0, 0.0, 1.0)))
+        try:
+            probe.send(_messages.ViewerCameraMessage(
+                wxyz=(1.0, 0.0, 0.0, 0.0), position=(-0.5, 0.0, 0.1), fov=1.0, near=0.01,
+                far=100.0, image_height=720, image_width=1280, look_at=(0.0, 0.0, 0.08),
+                up_direction=(0.0, 0.0, 1.0)))
+        except ConnectionClosed:  # refused at once: the caller reads probe.ws.close_code
+            pass
         return probe

@@ -62,13 +62,13 @@ def test_a_foreign_origin_websocket_is_closed_with_1008_and_a_reason(shared_defa
 
 
 def test_a_foreign_page_cannot_drive_the_shared_bike_through_the_relay(shared_default):
-    before = kp_of(shared_default)
-    with pytest.raises((ConnectionClosed, KeyError, AssertionError)):
-        probe = LabProbe(shared_default, "/lab", origin=EVIL)
-        kp = probe.wait_for(lambda _: _try(lambda: gui_control(probe, "Lean gain Kp")), timeout=3)
-        probe.set_value(kp["uuid"], 1.1)
-    time.sleep(0.3)
-    assert kp_of(shared_default) == before
+    probe = LabProbe(shared_default, "/lab", origin=EVIL)  # the loopback is trusted here
+    try:
+        wait_for(lambda: probe.ws.close_code is not None, timeout_s=10, what="the relay to close")
+        assert probe.ws.close_code == 1008
+        assert not any(m["type"].startswith("Gui") for m in probe.snapshot())  # no panel at all
+    finally:
+        probe.close()
 
 
 def test_the_origin_check_knows_the_scheme(shared_default):
