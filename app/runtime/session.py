@@ -138,6 +138,7 @@ class Session:
         self.telemetry = TelemetryRing(FIELDS, self._capacity(self.params.controller.rate_hz))
         self._latest: tuple | None = None
         self._notify_on_row = False
+        self._notify_due = False
         self.runner: Runner = runner or InProcessRunner(self.params, seed, lean_deg)
         self.calibration: Calibration = self.runner.start(self)
 
@@ -289,7 +290,11 @@ class Session:
     # ---- what the loop calls -----------------------------------------------------------
     def tick(self, tick_s: float) -> int:
         """Advance by one loop tick of wall time ``tick_s`` (whole control periods only)."""
-        return self.runner.tick(tick_s)
+        n = self.runner.tick(tick_s)
+        if self._notify_due:
+            self._notify_due = False
+            self.notify()
+        return n
 
     # ---- the runner's side (RowSink) -----------------------------------------------------
     def put(self, values: tuple) -> None:
@@ -299,8 +304,9 @@ class Session:
             self.steps += 1
             self._rows.notify_all()
         if self._notify_on_row and values[_PUSH] != 0.0:
+            # The runner holds its lock here: listeners are told once it lets go (tick).
             self._notify_on_row = False
-            self.notify()
+            self._notify_due = True
 
     def put_block(self, rows: np.ndarray) -> None:
         if not len(rows):
