@@ -10,7 +10,10 @@
 namespace bikelab {
 
 static const uint8_t kMaxLine = 120;  // bytes, CRC and newline included
-static const char kFirmwareVersion[] = "0.1.0";
+static const char kFirmwareVersion[] = "0.2.0";
+static const uint8_t kProtocol = 2;     // HELLO s 2; READY proto=2
+static const uint8_t kRemembered = 3;   // answers kept for repeated requests (+ the last COMMIT)
+static const uint8_t kAnswerMax = 96;   // bytes of a remembered answer's body
 
 // What the robot needs from its board: a way to send bytes, and its EEPROM.
 class Io {
@@ -24,7 +27,14 @@ class Io {
 };
 
 struct Counters {
-  uint16_t rx, crc, lng, bad, nak, wdt, cut;
+  uint16_t rx, crc, lng, bad, nak, wdt, cut, txdrop, over, dup;  // STAT's order
+};
+
+// An answer kept so that a repeated request (same seq, same CRC) gets it again.
+struct Answer {
+  uint16_t seq, crc;
+  uint8_t n;
+  char body[kAnswerMax];
 };
 
 enum Mode : uint8_t { MODE_STOP = 0, MODE_TUNE = 1, MODE_PASS = 2 };
@@ -54,20 +64,26 @@ class Robot {
   Counters counters;
   Mode mode;
   uint16_t boot_id;
+  uint32_t values_hash() const { return hash_of(values); }
 
  private:
   void handle_line(char* line, uint8_t n, uint32_t now_ms);
-  void handle(uint16_t seq, char* verb, char** args, uint8_t nargs, uint32_t now_ms);
-  void cmd_set(uint16_t seq, char** args, uint8_t nargs);
+  void handle(uint16_t seq, uint8_t v, char* verb, char** args, uint8_t nargs, uint32_t now_ms);
+  void cmd_set(uint16_t seq, char** args, uint8_t nargs, float* into, bool put);
+  void cmd_cal(uint16_t seq, char** args, uint8_t nargs);
   void send_param(const char* verb, uint16_t seq, uint8_t i);
   void nak_param(uint16_t seq, uint8_t i, const char* reason, const char* lo_override,
-                 const char* hi_override);
+                 const char* hi_override, const float* from);
   void send_ready(uint16_t seq);
   void defaults();
   void save();
-  bool load();
+  uint8_t load(bool apply);
   int find_param(const char* name) const;
-  void value_text(char* out, uint8_t i) const;
+  static uint32_t hash_of(const float* v);
+  void add_hex32(uint32_t v);
+  void ack_hash(uint16_t seq, const char* what_P, bool changed);
+  void progress();
+  bool conflict(uint16_t seq, const float* v, uint8_t i, float x);
   void choice_name(char* out, uint8_t i, uint8_t k) const;
   int find_choice(uint8_t i, const char* name) const;
 
@@ -76,9 +92,21 @@ class Robot {
   void add(const char* s);
   void add_P(const char* s);
   void add_num(float v);
+  void word(const char* s);  // " " and s
+  void word_P(const char* s);
+  void word_int(int32_t v);
+  void word_num(float v);
+  void words(const float* v, uint8_t n);
+  void word_hex32(uint32_t v);
+  void word_value(uint8_t i, float v);
   void add_int(int32_t v);
   void end_line();
-  void nak_P(uint16_t seq, const char* text_P);  // NAK seq <text>, counted
+  void resend(const Answer& a);
+  void nak_P(uint16_t seq, const char* text_P);
+  void open_P(const char* verb, uint16_t seq, const char* text_P);  // VERB seq <text>
+  void ack_P(uint16_t seq, const char* text_P);
+  void event_P(const char* text_P);  // EVT cycle <text> (the caller ends the line)                     // ACK seq <text>
+  void nak_word(uint16_t seq, const char* w, const char* text_P);   // NAK seq w<text>  // NAK seq <text>, counted
 
   Io* io_;
   char rx_[kMaxLine];
@@ -89,6 +117,18 @@ class Robot {
 
   uint32_t last_host_ms_;
   bool wdt_tripped_;
+  bool late_sent_;
+  uint16_t late_;
+  uint32_t last_tick_ms_, window_ms_;
+  uint16_t window_ticks_, loop_hz_;
+  bool hello_, dirty_, txn_;
+  uint8_t ee_;  // why the EEPROM image was not used (0: it was)
+  float staged_[BIKELAB_N_PARAMS];
+  uint32_t staged_mask_;
+  uint16_t begin_seq_, begin_crc_;
+  Answer answers_[kRemembered + 1];  // the last is the last COMMIT's
+  uint8_t answer_next_;
+  Answer* recording_;  // where end_line keeps the answer being sent
   BridgeCommand pass_cmd_;
   uint16_t cycle_;
   uint8_t tel_every_;
@@ -97,7 +137,7 @@ class Robot {
   // Calibration in progress: 0 none, 1 gyro, 2 accel position.
   uint8_t cal_kind_;
   uint8_t cal_pos_;
-  uint16_t cal_seq_, cal_left_, cal_n_;
+  uint16_t cal_seq_, cal_crc_, cal_left_, cal_n_;
   int32_t cal_sum_[3];
   float acc_pos_[6][3];
   uint8_t acc_have_;

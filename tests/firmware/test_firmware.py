@@ -48,6 +48,9 @@ def test_builds_for_the_atmega32u4_and_fits_the_micro(tmp_path):
 
 # Requests whose answers depend on nothing but the parameter table and the handler's rules.
 PARITY_SCRIPT = [
+    ("GET", "controller.kp_nm_rad"),  # before HELLO: refused (version)
+    ("HELLO", "1"),
+    ("HELLO", "2"),
     ("GET", "controller.kp_nm_rad"),
     ("GET", "estimator.kind"),
     ("GET", "no.such"),
@@ -84,7 +87,34 @@ PARITY_SCRIPT = [
     ("CAL", "ACC", "DONE"),
     ("CAL", "ACC", "sideways"),
     ("FLY", "1"),
+    ("GET", "8"),
+    ("GET", "28"),
+    ("GET", "08"),
+    ("SET", "8", "3.25"),
+    ("PUT", "controller.kp_nm_rad", "1"),
+    ("COMMIT", "1"),
+    ("BEGIN",),
+    ("PUT", "safety.tilt_cutoff_deg", "1.5"),
+    ("PUT", "safety.rearm_deg", "1"),
+    ("PUT", "no.such", "1"),
+    ("PUT", "controller.kp_nm_rad", "11"),
+    ("PUT", "firmware.stop_mode"),
+    ("COMMIT", "3"),
+    ("COMMIT", "x"),
+    ("COMMIT", "2"),
+    ("BEGIN",),
+    ("PUT", "safety.rearm_deg", "1.4"),
+    ("PUT", "safety.tilt_cutoff_deg", "1.2"),
+    ("COMMIT", "2"),
+    ("ABORT",),
+    ("RELOAD",),
+    ("RESET",),
+    ("CAL", "GYRO"),
+    ("CAL", "ACC", "x_up"),
+    ("STAT",),
     ("SAVE",),
+    ("RELOAD",),
+    ("HELLO",),
 ]
 
 
@@ -113,11 +143,12 @@ def test_core_drops_garbage_and_recovers(run_script):
             flipped[i] ^= 1 << rng.randrange(8)
         cut = set_line[: rng.randrange(1, len(set_line) - 1)]
         hex_lines.append("X " + (junk + b"\n" + bytes(flipped) + cut + b"\n").hex())
-    out = run_script([*hex_lines, "L " + proto.encode("GET", 2, "controller.kp_nm_rad").decode().strip(),
+    out = run_script(["L " + proto.encode("HELLO", 1, 2).decode().strip(), *hex_lines,
+                      "L " + proto.encode("GET", 2, "controller.kp_nm_rad").decode().strip(),
                       "L " + proto.encode("STAT", 3).decode().strip()])
     replies = [ln[2:] for ln in out if ln.startswith("> ")]
     # Junk that happens to form a frame is answered (with a NAK); the write never lands.
     val = next(r for r in replies if r.startswith("VAL 2 "))
-    assert val.split()[3] == proto.fmt_num(LabParams().controller.kp_nm_rad)
+    assert val.split()[5] == proto.fmt_num(LabParams().controller.kp_nm_rad)
     stat = proto.message(proto.decode_line(replies[-1].encode())[0])
     assert stat.counters["crc"] >= 200

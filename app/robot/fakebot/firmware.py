@@ -34,9 +34,8 @@ FIRMWARE_VERSION = "0.2.0"
 TEL_MAX_HZ = 100
 RESTAND_AFTER_S = 2.0
 ACCEL_CAL_SAMPLES = 100
-PROGRESS_EVERY = 40  # loops between RUN lines of a calibration under way
-REMEMBERED = 4  # answers kept for repeated requests
-UNCACHED = frozenset({"LIST", "C"})  # LIST is run again; C has no answer
+REMEMBERED = 3  # answers kept for repeated requests (and the last COMMIT that took)
+UNCACHED = frozenset({"LIST", "C", "HB"})  # run again (C has no answer)
 
 
 def _f32(x: float) -> float:
@@ -238,8 +237,8 @@ class Robot:
                 out = [self._nak(s, v, "verb")]
             else:
                 out = handler(s, a, key)
-        if v not in UNCACHED and out and not out[0].startswith(b"RUN "):
-            self.answers.append((s, key, out))
+        if v not in UNCACHED and v != "HELLO" and out and not out[0].startswith(b"RUN "):
+            self.answers.append((s, key, out[:1]))  # the answer's first line
         return out
 
     def _nak(self, seq: int, what: str, reason: str, *extra: object) -> bytes:
@@ -399,7 +398,7 @@ class Robot:
         self.staged = None
         self.dirty = self.dirty or changed > 0
         answer = [proto.encode("ACK", s, "COMMIT", changed, self.values_hash())]
-        self.last_commit = (s, key, answer)
+        self.last_commit = (s, key, answer)  # and, as every answer, in the ring below
         return answer
 
     def _cmd_abort(self, s: int, a: tuple[str, ...], key: int) -> list[bytes]:
@@ -454,7 +453,8 @@ class Robot:
         self.wdt_tripped = False
 
     def _cmd_hb(self, s: int, a: tuple[str, ...], key: int) -> list[bytes]:
-        self._host_seen()
+        self.last_host_s = time.monotonic()  # the watchdog's clock; a C resumes the wheel
+        self.late_sent = False
         up_ms = int((time.monotonic() - self.booting_until + self.boot_s) * 1000)
         return [proto.encode("ACK", s, "HB", f"boot={self.boot_id}", f"up={up_ms}",
                              f"mode={self.mode}", f"hash={self.values_hash()}",
@@ -543,7 +543,7 @@ class Robot:
             job["sum"][k] += sample[k]
         job["done"] += 1
         if job["done"] < job["total"]:
-            return [self._progress()] if job["done"] % PROGRESS_EVERY == 0 else []
+            return []
         n = job["total"]
         mean = tuple(_f32(x / n) for x in job["sum"])
         cal = self.calibration
