@@ -58,7 +58,9 @@
     const head = `<tr><th>student</th>${g.lessons.map((l) =>
       `<th class="lg-head${l.name === g.assigned ? " lg-assigned" : ""}" title="${esc(l.title)}">` +
       `${l.number}. ${esc(l.title)}</th>`).join("")}<th>complete</th></tr>`;
-    const rows = g.students.map((s) => `<tr><td>${esc(s.name || s.session_id)}</td>${
+    const who = (s) => s.session_id === "main" ? "(shared bike)"
+      : s.name ? esc(s.name) : `(no name yet) <small>${esc(s.session_id)}</small>`;
+    const rows = g.students.map((s) => `<tr data-session="${esc(s.session_id)}"><td>${who(s)}</td>${
       g.lessons.map((l) => {
         const c = s.cells[l.name];
         const cls = c.complete ? "lg-done" : c.passed ? "lg-part" : "";

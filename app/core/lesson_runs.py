@@ -54,8 +54,10 @@ def _thin(t: list[float], y: list[float], points: int = 300) -> tuple[list[float
 
 
 # ---- 1: the inverted pendulum falls ----------------------------------------------------
-def drop(params: LabParams, lean0_deg: float = 5.0, lean1_deg: float = 30.0) -> RunResult:
-    """Controller off, released at rest at ``lean0_deg``: the time to reach ``lean1_deg``."""
+def drop(params: LabParams, lean0_deg: float = 5.0, lean1_deg: float = 30.0,
+         other: dict | None = None) -> RunResult:
+    """Controller off, released at rest at ``lean0_deg``: the time to reach ``lean1_deg``
+    (and, with ``other``, the same for the bike with that patch, for comparison)."""
     p = _with(params, {"controller": {"kind": "off"}})
     bike = SimBike(p, seed=1, lean_deg=lean0_deg)
     t, lean = [0.0], [lean0_deg]
@@ -74,8 +76,13 @@ def drop(params: LabParams, lean0_deg: float = 5.0, lean1_deg: float = 30.0) -> 
     d = p.derived()
     lam = d["unstable_pole_rad_s"]
     ts, ys = _thin(t, lean)
+    compared = {"other_fall_time_s": math.nan, "other_static_max_lean_deg": math.nan}
+    if other:
+        q = apply_patch(params, other)
+        compared = {"other_fall_time_s": drop(q, lean0_deg, lean1_deg).values["fall_time_s"],
+                    "other_static_max_lean_deg": q.derived()["static_max_lean_deg"]}
     return RunResult(
-        {"fall_time_s": crossed if crossed is not None else math.nan,
+        {**compared, "fall_time_s": crossed if crossed is not None else math.nan,
          "lambda_rad_s": lam,
          "linear_prediction_s": math.acosh(lean1_deg / lean0_deg) / lam,
          "energy_prediction_s": fall_time_s(p.bike, lean0_deg * DEG, lean1_deg * DEG),
@@ -439,7 +446,7 @@ EXPERIMENTS: dict[str, Experiment] = {}
 
 _VALUES = {
     "drop": ("fall_time_s", "lambda_rad_s", "linear_prediction_s", "energy_prediction_s",
-             "lean0_deg", "lean1_deg"),
+             "lean0_deg", "lean1_deg", "other_fall_time_s", "other_static_max_lean_deg"),
     "motor_step": ("time_constant_s", "final_speed_rad_s", "document_final_speed", "volts",
                    "stall_current_a", "follows_consistent"),
     "coast_brake": ("coast_s", "brake_s", "ratio", "start_speed_rad_s"),

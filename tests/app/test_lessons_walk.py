@@ -282,15 +282,35 @@ def good_14(s: Student) -> None:
     passes(s.check(1))
 
 
+EFFECT_RIGHT = "made it fall a little faster, but the motor can now hold a much larger lean"
+
+
+def hold_deg(s: Student) -> float:
+    d = s.derived()
+    return math.degrees(math.asin(d["max_motor_torque_nm"] / d["gravity_moment_nm"]))
+
+
+def good_16(s: Student) -> None:
+    s.start("16-mechanics")
+    s.enter(0, fall_time_s=math.acosh(6) / lam(s), hold_deg=hold_deg(s))
+    s.run(0)
+    passes(s.check(0))
+    s.patch({"bike": {"ballast_height_m": 0.01}})
+    s.enter(1, effect=EFFECT_RIGHT)
+    v = s.run(1)
+    assert v["shown"]["fall_time_s"] < v["shown"]["other_fall_time_s"]
+    passes(s.check(1))
+
+
 GOOD: dict[str, Callable[[Student], None]] = {
     "01-falling": good_1, "02-motor": good_2, "03-bridge": good_3, "04-accelerometer": good_4,
     "05-gyro": good_5, "06-lowpass": good_6, "07-complementary": good_7, "08-dcm": good_8,
     "09-seed": good_9, "10-proportional": good_10, "11-damping": good_11, "12-wheel": good_12,
-    "13-lqr": good_13, "14-limit": good_14,
+    "13-lqr": good_13, "14-limit": good_14, "16-mechanics": good_16,
 }
 
 
-def test_a_student_passes_lessons_1_to_14_in_order_on_one_bike(server):
+def test_a_student_passes_every_lesson_but_the_robot_in_order_on_one_bike(server):
     s = Student(server)
     for name, walk in GOOD.items():
         walk(s)
@@ -571,6 +591,32 @@ def bad_14_gains(s):
     fails(s.check(1), "share of the bound caught", "must be above 85")
 
 
+def bad_16_hold(s):  # the held lean from the default bike's numbers, not this one's
+    s.start("16-mechanics")
+    d = LabParams().derived()
+    s.enter(0, fall_time_s=math.acosh(6) / lam(s), hold_deg=d["static_max_lean_deg"])
+    s.run(0)
+    fails(s.check(0), "largest lean held")
+
+
+def bad_16_not_lowered(s):
+    s.start("16-mechanics")
+    s.patch({"bike": {"ballast_height_m": 0.1}})
+    s.enter(1, effect=EFFECT_RIGHT)
+    s.run(1)
+    v = s.check(1)
+    bad = {r["label"] for r in v["results"] if not r["passed"]}
+    assert bad == {"ballast height", "what lowering did"}, v["results"]
+
+
+def bad_16_effect(s):
+    s.start("16-mechanics")
+    s.patch({"bike": {"ballast_height_m": 0.0}})
+    s.enter(1, effect="made it fall more slowly")
+    s.run(1)
+    fails(s.check(1), "what lowering did", "the measurement says made it fall a little faster")
+
+
 BAD = [bad_1_prediction, bad_1_lambda, bad_2_tau, bad_2_omega, bad_2_units, bad_2_document,
        lambda s: bad_3_pins(s, "forward", "0 1 1"), lambda s: bad_3_pins(s, "reverse", "1 1 1"),
        lambda s: bad_3_pins(s, "brake", "1 0 0"), lambda s: bad_3_pins(s, "coast", "1 1 1"),
@@ -578,7 +624,8 @@ BAD = [bad_1_prediction, bad_1_lambda, bad_2_tau, bad_2_omega, bad_2_units, bad_
        bad_6_noisy, bad_6_slow, bad_6_prediction, bad_7_alpha, bad_7_worst, bad_8_weights,
        bad_8_sm, bad_9_ratio, bad_9_balance, bad_9_why, bad_10_bound, bad_10_below,
        bad_10_too_high, bad_11_underdamped, bad_11_falls, bad_12_outcome, bad_12_lean_only,
-       bad_12_wrong_sign, bad_13_weak, bad_13_poles, bad_14_bound, bad_14_gains]
+       bad_12_wrong_sign, bad_13_weak, bad_13_poles, bad_14_bound, bad_14_gains,
+       bad_16_hold, bad_16_not_lowered, bad_16_effect]
 
 
 @pytest.mark.parametrize("walk", BAD, ids=[getattr(f, "__name__", "pins") + str(i)

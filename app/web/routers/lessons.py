@@ -286,10 +286,11 @@ Name: <span class="blank"></span> Date: <span class="blank" style="min-width:6re
                f"<span class=blank></span> {e(inp.unit)}") + "</p>"
             for inp in step.inputs)
         checks = "".join(f"<li>{e(_criterion(c))}</li>" for c in step.checks)
+        measured = "Measured by the lab" if step.experiment else "The lab's value"
         parts.append(f"""<div class="step"><h2>Step {i}. {e(step.title)}</h2>
 {render(step.text)}{inputs}
 {('<p class="check"><b>Passes when</b></p><ul class="check">' + checks + '</ul>') if checks else ''}
-<p>Measured by the lab: <span class="blank" style="min-width:14rem"></span></p></div>""")
+<p>{measured}: <span class="blank" style="min-width:14rem"></span></p></div>""")
     parts.append("</html>")
     return "\n".join(parts)
 
