@@ -29,16 +29,27 @@ class Pacer:
         self.sleep = sleep
         self.overruns = 0
         self.ticks = 0
-        self._met = clock()  # the deadline last met: the next is one period after it
+        # Deadlines on a grid t₀ + k·T, computed afresh (no sum of periods to drift); a new
+        # period starts a new grid at the deadline last met.
+        self._t0 = clock()
+        self._k = 0
+        self._grid_s = period_s
+
+    def _regrid(self) -> None:
+        if self.period_s != self._grid_s:
+            self._t0 += self._k * self._grid_s
+            self._k = 0
+            self._grid_s = self.period_s
 
     @property
     def deadline(self) -> float:
-        """The next deadline (the period in force now after the last one met)."""
-        return self._met + self.period_s
+        """The next deadline."""
+        self._regrid()
+        return self._t0 + (self._k + 1) * self._grid_s
 
     def restart(self) -> None:
         """The next deadline one period from now (after a pause of the loop)."""
-        self._met = self.clock()
+        self._t0, self._k, self._grid_s = self.clock(), 0, self.period_s
 
     def delay(self) -> float:
         """Seconds until the next deadline (0 when it has passed)."""
@@ -46,16 +57,17 @@ class Pacer:
 
     def arrived(self) -> float:
         """Account for this tick: skip past missed deadlines; returns how late it is (s)."""
+        self._regrid()
         now = self.clock()
-        period = self.period_s
-        deadline = self._met + period
-        late = now - deadline
+        period = self._grid_s
+        k = self._k + 1
+        late = now - (self._t0 + k * period)
         if late >= period:
             missed = int(late / period)
             self.overruns += missed
-            deadline += missed * period
-            late = now - deadline
-        self._met = deadline
+            k += missed
+            late = now - (self._t0 + k * period)
+        self._k = k
         self.ticks += 1
         return late
 

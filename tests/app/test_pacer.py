@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from app.runtime.pacer import Pacer
@@ -58,6 +58,7 @@ def test_the_period_is_read_each_tick_and_must_be_positive():
 
 
 @settings(max_examples=200, deadline=None)
+@example(period=0.001, work=[0.0, 0.5])  # exactly on a deadline: no drift from summing
 @given(period=st.floats(1e-3, 0.1),
        work=st.lists(st.floats(0.0, 0.5), min_size=1, max_size=60))
 def test_overruns_are_the_deadlines_a_tick_missed(period, work):
