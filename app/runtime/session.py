@@ -18,7 +18,7 @@ import secrets
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -94,14 +94,6 @@ class SessionState:
 
     def as_dict(self) -> dict[str, Any]:
         return asdict(self)
-
-
-@dataclass
-class Experiment:
-    """The last run of one of the document's procedures, for the panel to show."""
-
-    kind: str
-    result: dict[str, Any] = field(default_factory=dict)
 
 
 def _known(x: float) -> float | None:
