@@ -1,12 +1,19 @@
 """Batch simulator speed: a 40 × 40 (Kp, Kd) map of 5 s runs beside the scalar simulate.
 
     .venv/bin/python benchmarks/bench_batch.py [--grid 40] [--duration 5] [--repeat 3]
+                                                [--loop-seconds 30]
 
 Target: the 40 × 40 map (8,000 simulated bike-seconds at 1 kHz physics and 200 Hz
 control) in at most 5 s on one core, i.e. at least 1,600 bike-seconds per wall second.
 The scalar path (``SimBike`` + ``run``, what ``bikelab simulate`` does) is timed in the
 same process on a few cells of the same map, and the ratio printed. Medians of
 ``--repeat`` runs.
+
+With ``--loop-seconds S``: the lab stays real time while maps compute. ``bikelab serve``
+runs in its own process (no browser); its loop figures (bench_dashboard.py's ``loop``
+lines) are taken over S seconds, then again over S seconds while the lab's map service
+(app/runtime/maps.py: a worker process at a lower priority) computes Stability-tab maps
+back to back.
 """
 
 from __future__ import annotations
@@ -27,7 +34,13 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=5.0)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--scalar-cells", type=int, default=8)
+    ap.add_argument("--loop-seconds", type=float, default=0.0)
     args = ap.parse_args()
+    print(f"load average {' '.join(f'{v:.2f}' for v in os.getloadavg())} (1/5/15 min) on "
+          f"{os.cpu_count()} cores")
+    if args.loop_seconds > 0:
+        loop_while_maps(args.loop_seconds)
+        return
     try:
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})  # one core
     except (AttributeError, OSError):
@@ -63,6 +76,48 @@ def main() -> None:
           f"{'met' if tb <= 5.0 else 'NOT met'})")
     print(f"scalar simulate: {rs:.0f} bike-s per wall s ({len(cells)} cells of the same map)")
     print(f"ratio batch/scalar: {rb / rs:.1f}×")
+
+
+def loop_while_maps(seconds: float) -> None:
+    import sys
+    import threading
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_dashboard import Server, bench_loop
+
+    from app.runtime.maps import MapRequest, MapService
+
+    srv = Server()
+    maps = MapService()
+    try:
+        maps.warm()
+        time.sleep(5.0)  # the worker's imports done before the first window
+        print("-- no map computing")
+        bench_loop(srv, seconds, None)
+        done = []
+        stop = threading.Event()
+
+        def again(result=None) -> None:
+            if result is not None:
+                done.append(time.monotonic())
+            if not stop.is_set():
+                maps.submit("bench", MapRequest(LabParams(), Axis.parse("controller.kp_nm_rad=0:6:32"),
+                                                Axis.parse("controller.kd_nm_s_rad=0:0.6:32"),
+                                                "survived"), again)
+
+        t0 = time.monotonic()
+        again()
+        print("-- Stability-tab maps (32 × 32, 4 s runs) computing back to back")
+        bench_loop(srv, seconds, None)
+        stop.set()
+        wall = time.monotonic() - t0
+        print(f"  maps finished meanwhile: {len(done)} in {wall:.0f} s "
+              f"({wall / max(len(done), 1):.1f} s per map)")
+    finally:
+        maps.close()
+        srv.stop()
+    print(f"load average {' '.join(f'{v:.2f}' for v in os.getloadavg())} at the end")
 
 
 if __name__ == "__main__":

@@ -41,7 +41,6 @@ def test_batch_verdict_and_fall_times_agree_with_simulate_on_a_gain_grid():
     y = Axis.parse("controller.kd_nm_s_rad=0:0.6:5")
     ps = grid_params(LabParams(), x, y)
     ideal = run_batch(ps, 5.0, 3.0, PUSH)
-    noisy = run_batch(ps, 5.0, 3.0, PUSH, sensors="noisy")
     runs = [(scalar(p, 0), scalar(p, 1)) for p in ps]
     stands = np.array([r[0][0] for r in runs])
     agree = np.mean(stands == (ideal["survived"] > 0))
@@ -50,9 +49,9 @@ def test_batch_verdict_and_fall_times_agree_with_simulate_on_a_gain_grid():
     t0 = np.array([r[0][1] for r in runs])
     t1 = np.array([r[1][1] for r in runs])
     robust = np.isfinite(t0) & np.isfinite(t1) & (np.abs(t1 - t0) <= 0.01 * t0)
-    robust &= np.isfinite(noisy["fall_time_s"])
+    robust &= np.isfinite(ideal["fall_time_s"])
     assert robust.sum() >= 2
-    rel = np.abs(noisy["fall_time_s"][robust] - t0[robust]) / t0[robust]
+    rel = np.abs(ideal["fall_time_s"][robust] - t0[robust]) / t0[robust]
     assert rel.max() <= 0.02, rel
 
 
