@@ -57,8 +57,8 @@ def configure_parser(p: argparse.ArgumentParser, finite, push) -> argparse.Argum
                       help="serve the emulated robot on TCP PORT (0 = any free), in real time")
     p.add_argument("--host", default="127.0.0.1", help="address to bind with --tcp")
     p.add_argument("--eeprom", type=Path, metavar="FILE",
-                   help="the robot's EEPROM image (1024 bytes), read at start and written "
-                   "after each control period that changed it")
+                   help="the robot's EEPROM image (1024 bytes): read at start if it exists, "
+                   "written when it changes (served) or at the end (headless)")
     return p
 
 
@@ -104,6 +104,11 @@ def _headless(bike, args, usage_error) -> int:
     finally:
         if handle:
             handle.close()
+    if args.eeprom:
+        try:
+            args.eeprom.write_bytes(bike.board.eeprom())
+        except OSError as exc:
+            raise usage_error(f"bikelab pil: cannot write {args.eeprom}: {exc.strerror}") from None
     out = summary.as_dict()
     out["pil"] = {
         "elf": str(bike.elf),
