@@ -116,6 +116,11 @@ class BatchBody:
         return BatchBody(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
 
 
+# ``bridge_torque`` is affine in the wheel speed for held pins (no current ceiling), which
+# ``BatchWorld.advance`` uses; a law that is not (a clamp) must set this False.
+BRIDGE_IS_AFFINE = True
+
+
 def bridge_torque(in1: np.ndarray, in2: np.ndarray, pwm: np.ndarray, rel_speed_rad_s: np.ndarray,
                   body: BatchBody) -> tuple[np.ndarray, np.ndarray]:
     """The motor and L298 law: net torque on the wheel (N·m) and current (A) per bike.
@@ -182,7 +187,7 @@ class BatchWorld:
         self.wheel_angle_rad = np.zeros(n)
         self.lean_accel_rad_s2 = np.zeros(n)  # over the last step, as the accelerometer sees it
         self.fallen = np.abs(lean) >= body.fall_lean_rad
-        self.motor_current_a = np.zeros(n)
+        self._pins = (np.zeros(n), np.zeros(n), np.zeros(n))
         self.steps = 0
         self._push_force = np.zeros(n)
         self._push_steps_left = 0
@@ -194,6 +199,11 @@ class BatchWorld:
     def wheel_speed_rad_s(self) -> np.ndarray:
         """φ̇, each wheel's speed relative to its frame."""
         return self.wheel_abs_speed_rad_s - self.lean_rate_rad_s
+
+    @property
+    def motor_current_a(self) -> np.ndarray:
+        """Each motor's current now, from the pins held over the last period (A)."""
+        return bridge_torque(*self._pins, self.wheel_speed_rad_s, self.body)[1]
 
     @property
     def pushing(self) -> bool:
@@ -227,44 +237,48 @@ class BatchWorld:
         """Run ``steps`` physics steps with each bike's bridge pins held."""
         b = self.body
         dt = self.dt
-        mgl, inv_jp, inv_iw = b.gravity_moment_nm, self._inv_jp, self._inv_iw
-        h_push = b.push_height_m
-        th, w, wa, phi = self.lean_rad, self.lean_rate_rad_s, self.wheel_abs_speed_rad_s, \
-            self.wheel_angle_rad
-        fallen = self.fallen
-        standing = ~fallen
-        any_fallen = bool(fallen.any())
+        if BRIDGE_IS_AFFINE:
+            # The pins are held, so the law is τ = τ₀ − k·ω over the period: two terms
+            # taken from ``bridge_torque`` itself, then two array operations a step.
+            tau0, _ = bridge_torque(in1, in2, pwm, np.zeros(b.n), b)
+            tau1, _ = bridge_torque(in1, in2, pwm, np.ones(b.n), b)
+            slope = tau0 - tau1
+        standing = (~self.fallen).astype(float)
+        fall_at = np.where(self.fallen, np.inf, b.fall_lean_rad)
+        g_dt = b.gravity_moment_nm * self._inv_jp * dt  # Δθ̇ per step per unit sin θ
+        jp_dt = self._inv_jp * dt
+        iw_dt = self._inv_iw * dt
+        th, w, wa, phi = (self.lean_rad.copy(), self.lean_rate_rad_s.copy(),
+                          self.wheel_abs_speed_rad_s.copy(), self.wheel_angle_rad.copy())
+        w_old = w
         for _ in range(steps):
             rel = wa - w
-            tau, current = bridge_torque(in1, in2, pwm, rel, b)
+            if BRIDGE_IS_AFFINE:
+                tau = tau0 - slope * rel
+            else:
+                tau, _ = bridge_torque(in1, in2, pwm, rel, b)
+            push = 0.0
+            if self._push_steps_left:
+                push = self._push_force * b.push_height_m * np.cos(th) * jp_dt
+                self._push_steps_left -= 1
             # Positions from the previous velocities, then velocities from the torques
             # with gravity at the new position.
-            th_new = th + w * dt
-            phi = phi + rel * dt
-            ext = mgl * np.sin(th_new) - tau
-            if self._push_steps_left:
-                ext = ext + self._push_force * h_push * np.cos(th)
-                self._push_steps_left -= 1
-            w_new = w + ext * inv_jp * dt
-            wa = wa + tau * inv_iw * dt
-            acc = (w_new - w) / dt
-            if any_fallen:
-                th_new = np.where(standing, th_new, th)
-                w_new = np.where(standing, w_new, 0.0)
-                acc = np.where(standing, acc, 0.0)
-            th, w = th_new, w_new
-            down = standing & (np.abs(th) >= b.fall_lean_rad)
+            th += w * dt
+            phi += rel * dt
+            w_old = w
+            w = (w + g_dt * np.sin(th) - jp_dt * tau + push) * standing
+            wa += iw_dt * tau
+            down = np.abs(th) >= fall_at
             if down.any():
                 th = np.where(down, np.sign(th) * b.fall_lean_rad, th)
                 w = np.where(down, 0.0, w)
-                fallen = fallen | down
-                standing = ~fallen
-                any_fallen = True
-            self.lean_accel_rad_s2 = acc
-            self.motor_current_a = current
+                standing = np.where(down, 0.0, standing)
+                fall_at = np.where(down, np.inf, fall_at)
+        self.lean_accel_rad_s2 = (w - w_old) / dt
+        self._pins = (in1, in2, pwm)
         self.lean_rate_rad_s, self.wheel_abs_speed_rad_s, self.wheel_angle_rad = w, wa, phi
         self.lean_rad = th
-        self.fallen = fallen
+        self.fallen = standing == 0.0
         self.steps += steps
 
 
