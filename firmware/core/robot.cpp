@@ -259,6 +259,7 @@ void Robot::cmd_set(uint16_t seq, char** args, uint8_t nargs, float* into, bool 
     dirty_ = true;
   }
   into[i] = v;
+  if (!put) values_changed();
   begin_line("ACK", seq);
   word_P(s.name);
   word_value(i, v);
@@ -330,6 +331,7 @@ void Robot::begin() {
   memset(answers_, 0, sizeof answers_);  // n == 0: empty
   answer_next_ = 0;
   recording_ = 0;
+  values_changed();
   brain.reset();
 }
 
@@ -539,6 +541,7 @@ void Robot::handle(uint16_t seq, uint8_t v, char* verb, char** args, uint8_t nar
     uint8_t changed = 0;
     for (uint8_t i = 0; i < BIKELAB_N_PARAMS; ++i) changed += staged_[i] != values[i];
     memcpy(values, staged_, sizeof values);
+    values_changed();
     txn_ = false;
     if (changed) dirty_ = true;
     open_P("ACK", seq, PSTR("COMMIT")); word_int(changed);
@@ -558,6 +561,7 @@ void Robot::handle(uint16_t seq, uint8_t v, char* verb, char** args, uint8_t nar
   }
   if (v == V_RESET) {
     for (uint8_t i = 0; i < BIKELAB_N_PARAMS; ++i) values[i] = spec(i).def;
+    values_changed();
     dirty_ = true;
     ack_hash(seq, PSTR("RESET"), true);
     return;
@@ -569,6 +573,7 @@ void Robot::handle(uint16_t seq, uint8_t v, char* verb, char** args, uint8_t nar
       begin_line("NAK", seq); add_P(PSTR(" RELOAD eeprom ")); add(kEeprom[why]); end_line();
       return;
     }
+    values_changed();
     dirty_ = false;
     ack_hash(seq, PSTR("RELOAD"), true);
     return;
@@ -722,6 +727,7 @@ BridgeCommand Robot::tick(const RawSample& s, uint32_t now_ms) {
       Answer& a = answers_[answer_next_];  // remembered, for a repeat of the request
       a.seq = cal_seq_;
       a.crc = cal_crc_;
+      a.n = 0;
       recording_ = &a;
       answer_next_ = (uint8_t)((answer_next_ + 1) % kRemembered);
       float* mean = cal_kind_ == 1 ? brain.cal.gyro_bias : acc_pos_[cal_pos_];

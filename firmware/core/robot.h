@@ -12,8 +12,8 @@ namespace bikelab {
 static const uint8_t kMaxLine = 120;  // bytes, CRC and newline included
 static const char kFirmwareVersion[] = "0.2.0";
 static const uint8_t kProtocol = 2;     // HELLO s 2; READY proto=2
-static const uint8_t kRemembered = 3;   // answers kept for repeated requests (+ the last COMMIT)
-static const uint8_t kAnswerMax = 96;   // bytes of a remembered answer's body
+static const uint8_t kRemembered = 2;   // answers kept for repeated requests (+ the last COMMIT)
+static const uint8_t kAnswerMax = 72;   // bytes of a remembered answer's body (longer: run again)
 
 // What the robot needs from its board: a way to send bytes, and its EEPROM.
 class Io {
@@ -64,7 +64,9 @@ class Robot {
   Counters counters;
   Mode mode;
   uint16_t boot_id;
-  uint32_t values_hash() const { return hash_of(values); }
+  uint32_t values_hash() const { return hash_; }
+  // Call after writing values[] directly (the requests that write them call it).
+  void values_changed() { hash_ = hash_of(values); }
 
  private:
   void handle_line(char* line, uint8_t n, uint32_t now_ms);
@@ -123,6 +125,7 @@ class Robot {
   uint16_t window_ticks_, loop_hz_;
   bool hello_, dirty_, txn_;
   uint8_t ee_;  // why the EEPROM image was not used (0: it was)
+  uint32_t hash_;  // of the values in force, kept current (HB sends it 10 times a second)
   float staged_[BIKELAB_N_PARAMS];
   uint32_t staged_mask_;
   uint16_t begin_seq_, begin_crc_;

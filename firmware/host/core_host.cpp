@@ -129,6 +129,7 @@ int main(int argc, char** argv) {
         memcpy(&s, &PARAM_SPECS[i], sizeof s);
         if (strcmp(s.name, rest) == 0) robot.values[i] = strtof(sp + 1, NULL);
       }
+      robot.values_changed();
       robot.brain.reset();
     } else if (op == 'R') {
       robot.begin();

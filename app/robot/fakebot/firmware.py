@@ -34,7 +34,8 @@ FIRMWARE_VERSION = "0.2.0"
 TEL_MAX_HZ = 100
 RESTAND_AFTER_S = 2.0
 ACCEL_CAL_SAMPLES = 100
-REMEMBERED = 3  # answers kept for repeated requests (and the last COMMIT that took)
+REMEMBERED = 2  # answers kept for repeated requests (and the last COMMIT that took)
+ANSWER_MAX = 72  # bytes of a remembered answer's body; a longer one (a NAK) is run again
 UNCACHED = frozenset({"LIST", "C", "HB"})  # run again (C has no answer)
 
 
@@ -237,7 +238,8 @@ class Robot:
                 out = [self._nak(s, v, "verb")]
             else:
                 out = handler(s, a, key)
-        if v not in UNCACHED and v != "HELLO" and out and not out[0].startswith(b"RUN "):
+        if v not in UNCACHED and v != "HELLO" and out and not out[0].startswith(b"RUN ") \
+                and len(out[0]) - 6 <= ANSWER_MAX:
             self.answers.append((s, key, out[:1]))  # the answer's first line
         return out
 
@@ -554,7 +556,8 @@ class Robot:
         else:
             self.acc_positions[job["what"]] = mean
             answer = proto.encode("ACK", job["seq"], "CAL", "ACC", job["what"], *mean)
-        self.answers.append((job["seq"], job["key"], [answer]))
+        if len(answer) - 6 <= ANSWER_MAX:
+            self.answers.append((job["seq"], job["key"], [answer]))
         self.cal_job = None
         return [answer]
 
