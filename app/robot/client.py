@@ -440,10 +440,20 @@ class RobotClient:
                     break
             if n is None:
                 raise RobotError("LIST: no answer")
-            for i in range(n):
-                if i not in got:
-                    self.stats.rerequested += 1
-                    got[i] = self.get(i)
+            missing = [i for i in range(n) if i not in got]
+            if missing:  # exactly the items the line lost, by index, in one burst
+                self.stats.rerequested += len(missing)
+                lines = [("GET", (str(i),)) for i in missing]
+                seqs = [self._next_seq() for _ in lines]
+                pend = [self._open_pending(s, frozenset({"VAL"})) for s in seqs]
+                try:
+                    self._send_lines(lines, seqs, range(len(lines)), pend, rounds=True)
+                finally:
+                    self._close_pending(*seqs)
+                for i, p in zip(missing, pend, strict=True):
+                    if not isinstance(p.result, proto.ParamLine) or p.result.index != i:
+                        raise RobotError(f"GET {i}: {_why(p.result)}")
+                    got[i] = _param_value(p.result)
             self.values = {got[i].name: got[i] for i in range(n)}
             self._rehash()
             if robot_hash and robot_hash != self.values_hash:
@@ -639,6 +649,12 @@ def _param_value(m: proto.ParamLine) -> ParamValue:
 
 def _with_text(old: ParamValue, text: str) -> ParamValue:
     return ParamValue(old.name, text, old.lo, old.hi, old.unit, old.index, old.kind)
+
+
+def _why(m: proto.Message | None) -> str:
+    if isinstance(m, proto.Nak):
+        return f"refused ({m.reason})"
+    return "no answer" if m is None else "an unexpected answer"
 
 
 def _echo(text: str) -> str:
