@@ -1,7 +1,7 @@
 """Batch simulator speed: a 40 × 40 (Kp, Kd) map of 5 s runs beside the scalar simulate.
 
     .venv/bin/python benchmarks/bench_batch.py [--grid 40] [--duration 5] [--repeat 3]
-                                                [--loop-seconds 30]
+                                                [--loop-seconds 30] [--agree 20]
 
 Target: the 40 × 40 map (8,000 simulated bike-seconds at 1 kHz physics and 200 Hz
 control) in at most 5 s on one core, i.e. at least 1,600 bike-seconds per wall second.
@@ -14,6 +14,11 @@ runs in its own process (no browser); its loop figures (bench_dashboard.py's ``l
 lines) are taken over S seconds, then again over S seconds while the lab's map service
 (app/runtime/maps.py: a worker process at a lower priority) computes Stability-tab maps
 back to back.
+
+With ``--agree N``: an N × N (Kp, Kd) grid (0–6 N·m/rad, 0–0.6 N·m·s/rad; 3° start,
+0.03 N·s at 1 s, 5 s) through the batch simulator and through the scalar path with noise
+seeds 0, 1 and 2: the stands/falls agreement (target ≥ 97%), the fall times within 2%
+where both fall, and the same figures for the scalar path against itself.
 """
 
 from __future__ import annotations
@@ -35,11 +40,16 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--scalar-cells", type=int, default=8)
     ap.add_argument("--loop-seconds", type=float, default=0.0)
+    ap.add_argument("--agree", type=int, default=0, metavar="N")
     args = ap.parse_args()
     print(f"load average {' '.join(f'{v:.2f}' for v in os.getloadavg())} (1/5/15 min) on "
           f"{os.cpu_count()} cores")
+    ap_agree = args.agree
     if args.loop_seconds > 0:
         loop_while_maps(args.loop_seconds)
+        return
+    if ap_agree:
+        agreement(ap_agree)
         return
     try:
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})  # one core
@@ -76,6 +86,45 @@ def main() -> None:
           f"{'met' if tb <= 5.0 else 'NOT met'})")
     print(f"scalar simulate: {rs:.0f} bike-s per wall s ({len(cells)} cells of the same map)")
     print(f"ratio batch/scalar: {rb / rs:.1f}×")
+
+
+def agreement(n: int) -> None:
+    import numpy as np
+
+    ps = grid_params(LabParams(), Axis.parse(f"controller.kp_nm_rad=0:6:{n}"),
+                     Axis.parse(f"controller.kd_nm_s_rad=0:0.6:{n}"))
+    push = [(1.0, 0.03)]
+    batch = {s: run_batch(ps, 5.0, 3.0, push, sensors=s) for s in ("ideal", "noisy")}
+    fall = {}
+    for seed in (0, 1, 2):
+        out = []
+        for p in ps:
+            r = run(SimBike(p, seed, 3.0), 5.0, push)
+            out.append(r.fall_time_s if r.fell else np.nan)
+        fall[seed] = np.array(out)
+    t0 = fall[0]
+    stands0 = np.isnan(t0)
+    all_fall = np.all([~np.isnan(f) for f in fall.values()], axis=0)
+    stack = np.vstack(list(fall.values()))[:, all_fall]
+    robust = np.zeros(len(ps), dtype=bool)
+    robust[all_fall] = stack.max(axis=0) - stack.min(axis=0) <= 0.01 * t0[all_fall]
+    print(f"{n} × {n} grid, {len(ps)} cells; the scalar path stands on {stands0.sum()}")
+    for seed in (1, 2):
+        same = np.mean(np.isnan(fall[seed]) == stands0)
+        both = ~np.isnan(fall[seed]) & ~stands0
+        within = np.mean(np.abs(fall[seed][both] - t0[both]) <= 0.02 * t0[both])
+        print(f"scalar seed {seed} against seed 0: verdict {same:.2%}, fall times within 2% "
+              f"on {within:.0%} of {both.sum()} cells")
+    for name, m in batch.items():
+        bt = m["fall_time_s"]
+        same = np.mean(np.isnan(bt) == stands0)
+        both = ~np.isnan(bt) & ~stands0
+        rel = np.abs(bt - t0) / t0
+        ok = robust & both
+        print(f"batch ({name}) against seed 0: verdict {same:.2%} (target >= 97%); fall times "
+              f"within 2% on {np.mean(rel[both] <= 0.02):.0%} of {both.sum()} cells; on the "
+              f"{ok.sum()} cells whose scalar fall time is within 1% over seeds 0-2: "
+              f"{np.sum(rel[ok] <= 0.02)} within 2% (max {np.max(rel[ok]) if ok.any() else 0:.1%})")
 
 
 def loop_while_maps(seconds: float) -> None:
