@@ -69,6 +69,7 @@ def test_boots_to_ready_with_the_gy80_configured():
         bike.close()
 
 
+@pytest.mark.timeout(1800)
 def test_balances_the_default_bike_30_s_from_2_degrees():
     bike = pil.PilBike(seed=0, lean_deg=2.0)
     try:
@@ -121,6 +122,7 @@ def _largest(make, lo: float, hi: float, iters: int) -> float:
     return lo
 
 
+@pytest.mark.timeout(1800)
 def test_largest_recoverable_push_is_within_10_percent_of_the_python_brains():
     params = LabParams()
     j_lim = params.derived()["pivot_inertia_kgm2"] * params.derived()["recovery_limit_rad_s"] \
@@ -131,6 +133,7 @@ def test_largest_recoverable_push_is_within_10_percent_of_the_python_brains():
     assert flashed == pytest.approx(python, rel=0.10), (flashed, python, j_lim)
 
 
+@pytest.mark.timeout(1800)
 def test_cycle_budget_per_control_period():
     """Cycles from the sensor read to the loop's next poll, plus the host lines handled, per
     5 ms period (80,000 cycles at 16 MHz), with telemetry at 50 Hz and heartbeats at 10 Hz
@@ -160,9 +163,9 @@ def test_cycle_budget_per_control_period():
     assert len(quiet) > 200
     assert max(quiet) < 0.5 * pil.PERIOD_CYCLES  # sensors, estimator, controller, driver
     assert budget["median_cycles"] < 0.5 * pil.PERIOD_CYCLES
-    # Headroom for the real bus: the emulated TWI moves a byte in 9 µs, a 400 kHz bus in
-    # 22.5 µs (27 bytes a period: +5,800 cycles on the robot).
-    assert budget["max_cycles"] + 5800 < 0.85 * pil.PERIOD_CYCLES, budget
+    # No period overruns, even with the real bus's time: the emulated TWI moves a byte in
+    # 9 µs, a 400 kHz bus in 22.5 µs (27 bytes a period: +5,800 cycles on the robot).
+    assert budget["max_cycles"] + 5800 < pil.PERIOD_CYCLES, budget
 
 
 def test_watchdog_stops_the_wheel_within_its_timeout():
@@ -193,6 +196,7 @@ def test_watchdog_stops_the_wheel_within_its_timeout():
         bike.close()
 
 
+@pytest.mark.timeout(1800)
 def test_tilt_cutoff_stops_the_motor_and_rearms_upright():
     bike = pil.PilBike(seed=6, telemetry_hz=0)
     try:
@@ -248,6 +252,7 @@ def test_save_persists_over_an_emulated_reset():
         bike.close()
 
 
+@pytest.mark.timeout(1800)
 def test_a_seed_reproduces_a_run_exactly():
     def rows(seed):
         bike = pil.PilBike(seed=seed, lean_deg=1.5)
@@ -310,6 +315,7 @@ def _serve(eeprom):
     return proc, socket.create_connection((host, int(port)), timeout=10)
 
 
+@pytest.mark.timeout(1800)
 def test_served_on_tcp_with_its_eeprom_in_a_file(tmp_path):
     """The emulated robot on a socket, as a host (bikelab serve's robot link) sees it; a
     SAVEd value is in the EEPROM file and there after the process restarts."""

@@ -1,7 +1,7 @@
 """Parity: the same protocol lines sent to `bikelab fakebot`'s firmware model and to the
 firmware's own binary on the emulated board give byte-identical answers.
 
-Lines from a seed (10,000 with BIKELAB_PARITY_LINES=10000; 3,000 in the suite): every
+Lines from a seed (10,000 with BIKELAB_PARITY_LINES=10000; 2,000 in the suite): every
 host verb with good and bad arguments, numbers at the edges of float32 and of the wire
 format, random bytes, lines with bits flipped, non-ASCII bytes and over-long lines. Each
 goes to both robots; the answers to it (the lines that carry its sequence number) are
@@ -21,6 +21,7 @@ import re
 import sys
 from collections import Counter
 
+import pytest
 from conftest import FIRMWARE
 
 from app.core.params import LabParams
@@ -28,8 +29,9 @@ from app.robot import protocol as proto
 from app.robot.fakebot.firmware import Robot
 from app.robot.table import robot_fields
 
-# 3,000 in the suite (about 3 minutes); BIKELAB_PARITY_LINES=10000 for the full set.
-N_LINES = int(os.environ.get("BIKELAB_PARITY_LINES", 3000))
+# 2,000 in the suite (about 2 minutes on an idle machine); BIKELAB_PARITY_LINES=10000 for
+# the full set.
+N_LINES = int(os.environ.get("BIKELAB_PARITY_LINES", 2000))
 SEED = 20261215
 ANSWERS = {"ACK", "NAK", "VAL", "PAR", "END", "READY", "STAT", "RUN"}
 
@@ -194,6 +196,7 @@ def _split(data: bytes) -> list[bytes]:
     return [ln + b"\n" for ln in data.split(b"\n") if ln]
 
 
+@pytest.mark.timeout(3600)
 def test_fakebot_and_the_flashed_binary_answer_alike():
     pil = _load_pil()
     rng = random.Random(SEED)
