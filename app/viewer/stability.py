@@ -50,8 +50,7 @@ class StabilityPanel:
     def __init__(self, client: viser.ClientHandle, session, maps=None) -> None:
         self.client = client
         self.session = session
-        self.maps = maps or service()
-        self.maps.warm()
+        self.maps = maps or service()  # its workers start with the first request
         self.owner = _owner(client)
         self._lock = threading.Lock()
         self._picture: MapPicture | None = None
@@ -154,8 +153,15 @@ class StabilityPanel:
             wall = time.monotonic() - getattr(self, "_t_submit", time.monotonic())
         x, y = pic.result.x, pic.result.y
         stands = float(np.mean(pic.result.metrics["survived"]))
+        kind = pic.result.base.controller.kind
+        uses = {"pid": ("controller.kp_nm_rad", "controller.kd_nm_s_rad"),
+                "pid_wheel": ("controller.kp_nm_rad", "controller.kd_nm_s_rad",
+                              "controller.kw_nm_s_rad")}.get(kind, ())
+        idle = [a.name.split(".")[-1] for a in (x, y) if a.name not in uses]
+        note = (f" The {kind} controller does not use {' or '.join(idle)}: choose pid or "
+                "pid_wheel to see them act.") if idle else ""
         self.status.content = (f"{x.n} × {y.n} bikes, {pic.result.duration_s:g} s each: "
-                               f"{stands:.0%} stand. Drawn {wall:.1f} s after asking.")
+                               f"{stands:.0%} stand. Drawn {wall:.1f} s after asking.{note}")
         for handle, axis in ((self.pick_x, x), (self.pick_y, y)):
             handle.min, handle.max = axis.lo, axis.hi
             handle.step = (axis.hi - axis.lo) / (axis.n - 1)
