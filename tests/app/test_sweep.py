@@ -153,3 +153,54 @@ def test_cli_bad_input_is_one_line_and_exit_2(args, message):
     assert message in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
     assert r.stdout == ""
+
+
+def test_map_service_computes_one_at_a_time_newest_request_per_owner():
+    """Three owners queue maps: one runs, the rest wait in order with their places; an
+    owner's newer request replaces its waiting one; results and refusals come back."""
+    import threading
+
+    from app.core.sweep import MapPicture
+    from app.runtime.maps import MapRequest, MapService, PolesRequest, PolesResult
+
+    service = MapService()
+    try:
+        done: dict[str, object] = {}
+        progress: list[float] = []
+        lock = threading.Condition()
+
+        def finish(owner):
+            def on_done(result):
+                with lock:
+                    done[owner] = result
+                    lock.notify_all()
+            return on_done
+
+        base = LabParams()
+        x = Axis.parse("controller.kp_nm_rad=0:6:12")
+        y = Axis.parse("controller.kd_nm_s_rad=0:0.6:12")
+        big = MapRequest(base, x, y, "survived", duration_s=3.0)
+        small = MapRequest(base, Axis.parse("controller.kp_nm_rad=0:6:3"),
+                           Axis.parse("controller.kd_nm_s_rad=0:0.6:3"), "survived", duration_s=0.5)
+        assert service.submit("a", big, finish("a"), progress.append) == 0
+        assert service.submit("b", small, finish("b")) == 1
+        assert service.submit("c", small, finish("c")) == 2
+        assert service.position("b") == 1 and service.position("c") == 2
+        # b asks again: its waiting request is replaced and it goes to the back.
+        bad = MapRequest(base, x, y, "no_such_metric", duration_s=0.5)
+        assert service.submit("b", bad, finish("b")) == 2
+        assert service.position("c") == 1
+        with lock:
+            assert lock.wait_for(lambda: len(done) == 3, timeout=120)
+        assert isinstance(done["a"], MapPicture) and done["a"].rgb.shape == (420, 560, 3)
+        assert done["a"].result.metrics["survived"].shape == (12, 12)
+        assert isinstance(done["c"], MapPicture)
+        assert isinstance(done["b"], Exception) and "no_such_metric" in str(done["b"])
+        assert service.position("a") is None
+        service.submit("a", PolesRequest(base), finish("poles"))
+        with lock:
+            assert lock.wait_for(lambda: "poles" in done, timeout=60)
+        r = done["poles"]
+        assert isinstance(r, PolesResult) and 0.68 <= r.min_kp_nm_rad <= 0.71 and r.max_abs_pole < 1
+    finally:
+        service.close()
