@@ -452,7 +452,17 @@ def root_locus(p: LabParams, kp_max: float | None = None, count: int = 200
 
 def min_kp(p: LabParams, kp_max: float | None = None) -> float:
     """The smallest lean gain that makes the linearised loop stable with the other gains
-    as they are (NaN if none up to ``kp_max`` does, or the law has no lean gain)."""
+    as they are (NaN if none up to ``kp_max`` does, or the law has no lean gain).
+
+    Cached on everything but the lean gain itself (it does not depend on it), so a panel
+    may ask at every change of a slider."""
+    if p.controller.kind in ("off", "seed", "lqr"):
+        return _min_kp(p, kp_max)
+    return _min_kp(apply_patch(p, {"controller": {"kp_nm_rad": 0.0}}), kp_max)
+
+
+@functools.lru_cache(maxsize=64)
+def _min_kp(p: LabParams, kp_max: float | None) -> float:
     if p.controller.kind in ("off", "seed"):
         return math.nan
     if p.controller.kind == "pid":
