@@ -126,8 +126,8 @@ bool parse_num(const char* s, float* out) {
   if (s[n] != 0 || n > 24) return false;
   if (mant == 0) { *out = 0.0f; return true; }
   if (exp10 > 38 + 9 || exp10 < -45 - 9) return false;
-  // A negative power of ten is not exact in binary, its reciprocal is (to 10^10): dividing
-  // by it rounds once, so a number of up to 7 digits (quantize's) lands on the nearest float.
+  // 10^-k is not exact in binary but 10^k is (to 10^10): dividing by it rounds once, so a
+  // number of up to 7 digits (quantize's) lands on the nearest float.
   double v = exp10 < 0 && exp10 >= -10 ? (double)mant / pow10i(-exp10)
                                         : (double)mant * pow10i(exp10);
   if (v > 3.4e38) return false;

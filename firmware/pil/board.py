@@ -48,12 +48,18 @@ def build(out: Path | None = None) -> tuple[Path, Path]:
         for tool in ("avr-gcc", "avr-g++"):
             if shutil.which(tool) is None:
                 raise PilError(f"{tool} not found (apt-get install gcc-avr avr-libc arduino-core-avr)")
-        env = {**os.environ, "OUT": str(out)}
+        # Built aside and moved in whole, so a reader never loads a half-written file.
+        tmp_out = out / f"tmp-{os.getpid()}"
+        env = {**os.environ, "OUT": str(tmp_out)}
         run = subprocess.run(["bash", str(FIRMWARE / "build.sh"), "--pil"], env=env,
                              capture_output=True, text=True)
         if run.returncode != 0:
+            shutil.rmtree(tmp_out, ignore_errors=True)
             last = (run.stderr.strip() or run.stdout.strip()).splitlines()[-1:]
             raise PilError(f"firmware build failed: {last[0] if last else run.returncode}")
+        for name in ("bikelab.hex", "bikelab.elf"):
+            os.replace(tmp_out / name, out / name)
+        shutil.rmtree(tmp_out, ignore_errors=True)
     src = HERE / "pil.c"
     if not lib.exists() or lib.stat().st_mtime < src.stat().st_mtime:
         if not Path("/usr/include/simavr/sim_avr.h").exists():
@@ -151,6 +157,7 @@ def _load(lib: Path) -> ctypes.CDLL:
         "pil_marks": (None, [P, U32, U32, U32, U32]),
         "pil_profile": (None, [P, I, ctypes.POINTER(U32)]),
         "pil_link_ranges": (None, [P, ctypes.POINTER(U32), ctypes.POINTER(U32), U32]),
+        "pil_work_clear": (None, [P]),
         "pil_work": (U32, [P, ctypes.POINTER(U32), ctypes.POINTER(U32), ctypes.POINTER(U32), U32]),
     }
     for name, (res, args) in sig.items():
@@ -330,6 +337,10 @@ class Board:
         buf = (ctypes.c_uint32 * 16384)()
         self._c.pil_profile(self._p, 1 if on else 0, buf)
         return {2 * i: v for i, v in enumerate(buf) if v}
+
+    def clear_work(self) -> None:
+        """Forget the periods and the protocol work counted so far."""
+        self._c.pil_work_clear(self._p)
 
     def work(self) -> list[tuple[int, int, int]]:
         """(control, protocol, link driver) cycles of each control period finished since the

@@ -500,6 +500,12 @@ void pil_link_ranges(pil_t* p, const uint32_t* lo, const uint32_t* hi, uint32_t 
   for (uint32_t i = 0; i < p->n_link; ++i) { p->link_lo[i] = lo[i]; p->link_hi[i] = hi[i]; }
 }
 
+void pil_work_clear(pil_t* p) {
+  p->work_n = 0;
+  p->proto_accum = p->link_accum = 0;
+  p->in_proto = p->in_period = 0;
+}
+
 uint32_t pil_work(pil_t* p, uint32_t* work, uint32_t* proto, uint32_t* link, uint32_t max) {
   uint32_t n = p->work_n < max ? p->work_n : max;
   memcpy(work, p->work_log, n * sizeof(uint32_t));

@@ -298,7 +298,7 @@ class PilBike:
     def release(self) -> None:
         """Let go of the bike: lock-step from here, the body's time from 0."""
         self.budget = Budget()
-        self.board.work()
+        self.board.clear_work()  # what boot and the setup lines cost is not a period's
         self.released = True
 
     def power_cycle(self, release: bool = True) -> None:
