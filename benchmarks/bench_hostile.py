@@ -16,7 +16,9 @@ quiet one), so that drift in the machine's load hits both. In a hostile phase on
 
 It prints, per phase, the students' /api/state latency (median, p90), the real-time loop's
 achieved rate (from /api/health), the students' bikes' real-time factor (simulated time
-over wall time), and what the hostile client got; then the hostile phases against the
+over wall time), the CPU the server and the bikes' worker used (percent of one core: the
+hostile client's cost, which a loaded machine blurs less than latency), and what the
+hostile client got; then the hostile phases against the
 quiet ones (the median over phases of each figure), with the target: within 10%.
 
     .venv/bin/python benchmarks/bench_hostile.py --seconds 20 --rounds 2
@@ -37,6 +39,7 @@ import time
 
 import httpx
 import msgspec
+import psutil
 import viser
 import websockets
 from viser import _messages
@@ -195,17 +198,36 @@ async def hostile_child(port: int, seconds: float) -> None:
     print(msgspec.json.encode(hostile.counts).decode(), flush=True)
 
 
+async def get_json(admin: httpx.AsyncClient, path: str, **kw):
+    """GET with one retry: a kept-alive connection the server closed meanwhile is no finding."""
+    try:
+        return (await admin.get(path, **kw)).json()
+    except httpx.TransportError:
+        return (await admin.get(path, **kw)).json()
+
+
 async def sim_times(admin: httpx.AsyncClient) -> dict[str, float]:
-    rows = (await admin.get("/api/teacher/sessions",
-                            headers={"Authorization": f"Bearer {TOKEN}"})).json()
+    rows = await get_json(admin, "/api/teacher/sessions",
+                          headers={"Authorization": f"Bearer {TOKEN}"})
     return {r["session_id"]: r["t_s"] for r in rows if r["session_id"] != "main"}
 
 
+def cpu_s(server: psutil.Process) -> tuple[float, float]:
+    """CPU seconds (user + system) so far: the web server's process, and the bikes' worker."""
+    def used(p: psutil.Process) -> float:
+        t = p.cpu_times()
+        return t.user + t.system
+
+    return used(server), sum(used(c) for c in server.children())
+
+
 async def phase(name: str, seconds: float, students: list[Student], admin: httpx.AsyncClient,
-                hostile: bool) -> dict:
+                hostile: bool, server: psutil.Process) -> dict:
     for s in students:
         s.latencies.clear()
+        s.errors = 0
     t_sim0 = await sim_times(admin)
+    cpu0 = cpu_s(server)
     t0 = time.monotonic()
     child = None
     if hostile:
@@ -215,9 +237,10 @@ async def phase(name: str, seconds: float, students: list[Student], admin: httpx
     hz = []
     while time.monotonic() - t0 < seconds:
         await asyncio.sleep(min(2.0, seconds / 5))
-        hz.append((await admin.get("/api/health")).json()["loop"]["achieved_hz"])
+        hz.append((await get_json(admin, "/api/health"))["loop"]["achieved_hz"])
     t_sim1 = await sim_times(admin)
     wall = time.monotonic() - t0
+    cpu1 = cpu_s(server)
     counts = {}
     if child is not None:
         out, _ = await child.communicate()
@@ -229,9 +252,12 @@ async def phase(name: str, seconds: float, students: list[Student], admin: httpx
         "state_latency_ms_median": 1000 * statistics.median(lat),
         "state_latency_ms_p90": 1000 * lat[int(0.9 * (len(lat) - 1))],
         "reads": len(lat),
+        "read_errors": sum(s.errors for s in students),
         "loop_hz_median": statistics.median(hz),
         "real_time_factor_min": min(rtf),
         "real_time_factor_median": statistics.median(rtf),
+        "server_cpu_pct": 100 * (cpu1[0] - cpu0[0]) / wall,
+        "worker_cpu_pct": 100 * (cpu1[1] - cpu0[1]) / wall,
         "hostile": counts,
     }
 
@@ -241,6 +267,7 @@ async def run(args) -> list[dict]:
     env = dict(os.environ, BIKELAB_TOKEN=TOKEN, BIKELAB_MODE="per_student")
     server = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--port", str(port)],
                               env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = psutil.Process(server.pid)
     try:
         async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{port}", timeout=10) as admin:
             for _ in range(300):
@@ -259,10 +286,12 @@ async def run(args) -> list[dict]:
             await asyncio.sleep(5.0)  # everyone connected and warm
             results = []
             for i in range(args.rounds):  # quiet and hostile alternate: drift hits both
-                results.append(await phase(f"quiet {i + 1}", args.seconds, students, admin, False))
-                results.append(await phase(f"hostile {i + 1}", args.seconds, students, admin, True))
+                results.append(await phase(f"quiet {i + 1}", args.seconds, students, admin, False,
+                                             proc))
+                results.append(await phase(f"hostile {i + 1}", args.seconds, students, admin, True,
+                                             proc))
             results.append(await phase(f"quiet {args.rounds + 1}", args.seconds, students, admin,
-                                       False))
+                                       False, proc))
             stop.set()
             await asyncio.gather(*background, return_exceptions=True)
             for s in students:
@@ -287,8 +316,9 @@ def main() -> None:
         asyncio.run(hostile_child(int(args.hostile_child[0]), float(args.hostile_child[1])))
         return
     results = asyncio.run(run(args))
-    keys = ("state_latency_ms_median", "state_latency_ms_p90", "reads", "loop_hz_median",
-            "real_time_factor_min", "real_time_factor_median")
+    keys = ("state_latency_ms_median", "state_latency_ms_p90", "reads", "read_errors",
+            "loop_hz_median",
+            "real_time_factor_min", "real_time_factor_median", "server_cpu_pct", "worker_cpu_pct")
     print(f"{'':28s}" + "".join(f"{r['phase']:>14s}" for r in results))
     for k in keys:
         print(f"{k:28s}" + "".join(f"{r[k]:14.3f}" for r in results))
@@ -296,7 +326,8 @@ def main() -> None:
     hostile = [r for r in results if r["phase"].startswith("hostile")]
     for r in hostile:
         print(f"{r['phase']} client got: {r['hostile']}")
-    for k in ("state_latency_ms_median", "loop_hz_median", "real_time_factor_median"):
+    for k in ("state_latency_ms_median", "loop_hz_median", "real_time_factor_median",
+              "server_cpu_pct"):
         base = statistics.median(r[k] for r in quiet)
         hot = statistics.median(r[k] for r in hostile)
         change = hot / base - 1
