@@ -312,33 +312,59 @@ class SweepResult:
 
 
 def cell_params(base: LabParams, x: Axis, y: Axis | None, ix: int, iy: int | None) -> LabParams:
-    """The parameter set of one cell."""
+    """The parameter set of one cell, validated as the API would."""
     flat = {x.name: _typed(x, x.values[ix])}
     if y is not None and iy is not None:
         flat[y.name] = _typed(y, y.values[iy])
     return apply_patch(base, unflatten(flat))
 
 
+@functools.lru_cache(maxsize=256)
+def _field_kind(name: str) -> str:
+    return {f.name: f for f in fields()}[name].kind
+
+
 def _typed(axis: Axis, v: float) -> float | int:
-    info = {f.name: f for f in fields()}[axis.name]
-    return round(v) if info.kind == "int" else float(v)
+    return round(v) if _field_kind(axis.name) == "int" else float(v)
+
+
+# Fields in rules that cross sections (LabParams's validator): a grid over two of them
+# is validated cell by cell.
+CROSS_RULE_FIELDS = frozenset({"physics.rate_hz", "controller.rate_hz", "safety.rearm_deg",
+                               "safety.tilt_cutoff_deg"})
+
+
+def _with_value(model, path: list[str], value):
+    """A copy of a frozen model tree with one leaf replaced (no validation)."""
+    head, *rest = path
+    new = value if not rest else _with_value(getattr(model, head), rest, value)
+    return model.model_copy(update={head: new})
 
 
 def grid_params(base: LabParams, x: Axis, y: Axis | None) -> list[LabParams]:
-    """One parameter set per cell, row-major over (y, x)."""
+    """One parameter set per cell, row-major over (y, x).
+
+    Every value of each axis is validated once on its own (``apply_patch``: bounds, types
+    and the cross-section rules); the cells are then copies of the parameter set with the
+    two values in place. When both axes are in a cross-section rule, every cell is
+    validated."""
     if y is not None and y.name == x.name:
         raise SweepError(f"--x and --y both sweep {x.name}")
     cells = x.n * (y.n if y else 1)
     if cells > MAX_CELLS:
         raise SweepError(f"{cells} cells is more than the {MAX_CELLS} a sweep may run")
-    out = []
     try:
-        for iy in range(y.n if y else 1):
-            for ix in range(x.n):
-                out.append(cell_params(base, x, y, ix, iy if y else None))
+        if y is not None and x.name in CROSS_RULE_FIELDS and y.name in CROSS_RULE_FIELDS:
+            return [cell_params(base, x, y, ix, iy) for iy in range(y.n) for ix in range(x.n)]
+        xs = [cell_params(base, x, None, ix, None) for ix in range(x.n)]
+        if y is None:
+            return xs
+        for iy in range(y.n):
+            cell_params(base, y, None, iy, None)
     except ParamError as exc:
         raise SweepError(f"a cell's parameters were refused: {exc}") from None
-    return out
+    path = y.name.split(".")
+    return [_with_value(px, path, _typed(y, y.values[iy])) for iy in range(y.n) for px in xs]
 
 
 def sweep(base: LabParams, x: Axis, y: Axis | None = None, *, duration_s: float = 5.0,
