@@ -154,6 +154,15 @@
       if (panel) panel.classList.add("bikelab-wide");
     }
   }
+  // A phone: the panel is a sheet across the whole width, under the bike.
+  function tidyPhone() {
+    const tabs = document.querySelector('[role="tablist"]');
+    const sheet = tabs && floating(tabs);
+    if (sheet) sheet.classList.add("bikelab-sheet");
+  }
+  if (window.matchMedia && window.matchMedia("(max-width: 600px)").matches) {
+    setInterval(tidyPhone, 1000);
+  }
   if (view === "projector") {
     let queued = false; // at most twice a second: the panel changes ten times a second
     new MutationObserver(() => {

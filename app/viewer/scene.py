@@ -7,7 +7,7 @@ part of the robot hangs under it in frame coordinates, and the reaction wheel sp
 under the frame by its angle relative to the frame.
 
 Overlays: the push (an arrow at the axle, lingering a moment after the shove so it can
-be seen), the motor's torque on the frame (an arc around the axle), the true "up" of the
+be seen), the motor's torque on the frame (an arc around the axle, labelled), the true "up" of the
 frame beside the brain's estimate, and a status label. A fallen bike turns red.
 """
 
@@ -159,6 +159,10 @@ class BikeScene:
         self.torque_head = s.add_arrows(
             "/bike/torque_arc/head", np.zeros((1, 2, 3)), TORQUE_COLOR, shaft_radius=0.0015,
             head_radius=0.006, head_length=0.012)
+        self.torque_label = s.add_label(
+            "/bike/torque_arc/label", "motor torque on the frame",
+            position=(0.0, 0.0, bike.wheel_radius_m + 0.03), anchor="bottom-center",
+            font_screen_scale=0.7)
         for name, color, text, anchor in (("true_up", TRUE_UP, "true up", "bottom-center"),
                                           ("est_up", EST_UP, "estimate", "center-left")):
             node = s.add_frame(f"/{name}", show_axes=False, position=(UP_ARROW_X_M, 0.0, 0.0))

@@ -185,3 +185,132 @@ def _try(fn):
         return fn()
     except KeyError:
         return None
+
+
+def _prop(probe: Probe, uuid: str, key: str):
+    """A control's property as last sent (at creation, then by updates)."""
+    value = None
+    for m in probe.snapshot():
+        if m.get("uuid") != uuid:
+            continue
+        if "props" in m and key in m["props"]:
+            value = m["props"][key]
+        elif m["type"] == "GuiUpdateMessage" and key in m["updates"]:
+            value = m["updates"][key]
+    return value
+
+
+def test_controls_that_do_not_act_are_hidden_and_locked_ones_disabled(rig: Rig):
+    probe = Probe(rig.port)
+    session = rig.sessions[0]
+    try:
+        kp = probe.wait_for(lambda _: _try(lambda: probe.gui("Lean gain Kp")))
+        seed = probe.wait_for(lambda _: _try(lambda: probe.gui("Seed law gain c")))
+        lqr = probe.wait_for(lambda _: _try(lambda: probe.gui("Largest lean tolerated")))
+        probe.wait_for(lambda _: _prop(probe, seed["uuid"], "visible") is False, timeout=5)
+        assert _prop(probe, kp["uuid"], "visible") is True
+        assert _prop(probe, lqr["uuid"], "visible") is False
+        for kind, shown, hidden in (("seed", seed, kp), ("lqr", lqr, kp), ("off", None, kp)):
+            session.update_params({"controller": {"kind": kind}})
+            probe.wait_for(lambda _, h=hidden: _prop(probe, h["uuid"], "visible") is False,
+                           timeout=5)
+            if shown is not None:
+                probe.wait_for(lambda _, s=shown: _prop(probe, s["uuid"], "visible") is True,
+                               timeout=5)
+        session.update_params({"controller": {"kind": "pid_wheel"}})
+        probe.wait_for(lambda _: _prop(probe, kp["uuid"], "visible") is True, timeout=5)
+
+        kd = probe.wait_for(lambda _: _try(lambda: probe.gui("Lean-rate gain Kd")))
+        session.locked = frozenset({"controller.kd_nm_s_rad"})
+        probe.wait_for(lambda _: _prop(probe, kd["uuid"], "disabled") is True, timeout=5)
+        assert str(_prop(probe, kd["uuid"], "label")).endswith("locked")
+        session.locked = frozenset()
+        probe.wait_for(lambda _: _prop(probe, kd["uuid"], "disabled") is False, timeout=5)
+    finally:
+        probe.close()
+
+
+def test_the_beginners_controls_have_their_hints_written_out(rig: Rig):
+    from app.core.params import fields
+
+    probe = Probe(rig.port)
+    try:
+        probe.wait_for(lambda _: _try(lambda: probe.gui("Download my CSV", "GuiButtonMessage")))
+        shown = {m["props"]["_markdown"] for m in probe.snapshot()
+                 if m["type"] == "GuiMarkdownMessage" and m["props"].get("visible")}
+        for f in fields():
+            if f.beginner:
+                assert any(f.description in text for text in shown), f.name
+    finally:
+        probe.close()
+
+
+def test_loop_statistics_are_in_the_teachers_panel_only():
+    from app.web.access import Caller, Policy, Role, SessionView
+
+    session = Session(seed=1)
+    views = iter([session, SessionView(session, Caller(Role.STUDENT, owns=session.id),
+                                       lambda: Policy())])
+    rig = Rig([session])
+    rig.lab.session_for_client = lambda client: next(views)
+    rig.lab.loop_stats = rig.loop.stats
+    teacher = Probe(rig.port)
+    try:
+        teacher.wait_for(lambda _: any("Loop statistics" in m for m in teacher.markdown_contents()),
+                         timeout=20)
+        student = Probe(rig.port)
+        try:
+            student.wait_for(lambda _: _try(lambda: student.gui("Download my CSV",
+                                                                "GuiButtonMessage")), timeout=20)
+            time.sleep(2.0)
+            assert not any("Loop statistics" in m or "p99" in m
+                           for m in student.markdown_contents())
+        finally:
+            student.close()
+    finally:
+        teacher.close()
+        rig.stop()
+
+
+def test_a_crooked_imu_explains_the_standing_wheel_speed():
+    from app.core.params import LabParams, apply_patch
+
+    params = apply_patch(LabParams(), {"bike": {"imu_offset_deg": 1.0}})
+    session = Session(params, seed=1)
+    rig = Rig([session])
+    probe = Probe(rig.port)
+    try:
+        session.pause()  # five simulated seconds at once: the wheel has settled by then
+        for _ in range(2):
+            session.single_step(500)
+        note = probe.wait_for(lambda _: next((m for m in probe.markdown_contents()
+                                              if "The wheel keeps turning" in m), None),
+                              timeout=20)
+        assert "+1.0° crooked" in note and "−Kp·offset/Kw = -52 rad/s" in note
+        turning = float(note.split("turning at ")[1].split(" rad/s")[0])
+        assert -70 < turning < -40, note
+    finally:
+        probe.close()
+        rig.stop()
+
+
+def test_my_csv_downloads_the_bikes_telemetry(rig: Rig):
+    from app.core.row import csv_header
+
+    probe = Probe(rig.port)
+    try:
+        button = probe.wait_for(lambda _: _try(lambda: probe.gui("Download my CSV",
+                                                                 "GuiButtonMessage")))
+        time.sleep(0.5)
+        probe.send(_messages.GuiUpdateMessage(button["uuid"], {"value": True}))
+        start = probe.wait_for(lambda ms: next((m for m in ms
+                                                if m["type"] == "FileTransferStartDownload"), None))
+        assert start["filename"] == "bikelab-telemetry.csv"
+        parts = probe.wait_for(lambda ms: (p := [m for m in ms if m["type"] == "FileTransferPart"
+                                                 and m["transfer_uuid"] == start["transfer_uuid"]])
+                               and len(p) == start["part_count"] and p)
+        body = b"".join(m["content"] for m in sorted(parts, key=lambda m: m["part_index"]))
+        text = body.decode()
+        assert text.startswith(csv_header()) and len(text.splitlines()) > 10
+    finally:
+        probe.close()

@@ -16,7 +16,7 @@ CHROMIUM_ARGS = [
     "--disable-background-networking", "--disable-component-update", "--disable-sync",
     "--no-first-run",
 ]
-LOAD_TIMEOUT_MS = 45_000  # the page takes about 6 s on software WebGL; a busy machine more
+LOAD_TIMEOUT_MS = 90_000  # the page takes about 6 s on software WebGL; a busy machine far more
 SIZES = {"laptop": (1280, 800), "projector": (1920, 1080), "phone": (390, 844)}
 
 
@@ -32,6 +32,7 @@ def wait_until(predicate, timeout_s: float, what: str, interval_s: float = 0.1):
 
 
 def new_page(browser, size: str = "laptop", context=None):
+    """A page in a new browser context (its own cookies: one person), or in ``context``."""
     w, h = SIZES[size]
     ctx = context or browser.new_context(viewport={"width": w, "height": h},
                                          has_touch=size == "phone")

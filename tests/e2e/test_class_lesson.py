@@ -32,6 +32,8 @@ def sign_in(browser, url: str, size: str = "laptop"):
 
 
 def join(browser, url: str, name: str, size: str = "laptop"):
+    """A student opens the lab and gives a name; returns the page (its context is the
+    student: closing the page keeps the seat, a new page in the context is the same bike)."""
     page = new_page(browser, size)
     open_lab(page, f"{url}/lab/")
     page.locator("#bikelab-name-input").fill(name)
@@ -70,11 +72,17 @@ def test_a_whole_lesson_with_three_students(chromium, server):
     def bike(name: str):
         return next((s for s in lab.registry.all() if lab.seats.name_of(s.id) == name), None)
 
+    # On this small machine at most one 3D page is open at a time: a student who closes
+    # the page keeps the bike, and comes back to it.
     teacher = sign_in(chromium, url)
     ada = join(chromium, url, "Ada")
-    ben = join(chromium, url, "Ben")
     row(teacher, "Ada").wait_for()
+    ada_ctx = ada.context
+    ada.close()
+    ben = join(chromium, url, "Ben")
     row(teacher, "Ben").wait_for()
+    ben_ctx = ben.context
+    ben.close()
     a, b = bike("Ada"), bike("Ben")
 
     # The teacher broadcasts a preset; both bikes take it, and so does a late joiner.
@@ -99,6 +107,8 @@ def test_a_whole_lesson_with_three_students(chromium, server):
     teacher.click("#send-locks")
     wait_until(lambda: "controller.kp_nm_rad" in teacher.locator("#locked-now").inner_text(), 10,
                "the lock")
+    ada = new_page(None, context=ada_ctx)
+    open_lab(ada, f"{url}/lab/")
     ada.get_by_text("locked").first.wait_for()
     box = control_box(ada, "Lean gain Kp")
     type_into(ada, box, "6")
@@ -109,18 +119,22 @@ def test_a_whole_lesson_with_three_students(chromium, server):
     type_into(ada, box, "0.2")
     box.press("Enter")
     wait_for(lambda: a.params.controller.kd_nm_s_rad == 0.2, 10, "Ada's Kd")
+    ada.screenshot(path=ARTIFACTS / "lesson_lab_laptop.png")
+    ada.close()
 
     # A challenge; Ben meets it (balanced after a push), Ada has not pushed.
     teacher.fill("#challenge", "Stay up for 3 s after a 0.05 N·s push")
     teacher.fill("#balance-s", "3")
     teacher.fill("#push-ns", "0.05")
     teacher.click("#send-challenge")
+    ben = new_page(None, context=ben_ctx)
+    open_lab(ben, f"{url}/lab/")
     ben.get_by_text("Challenge from your teacher").first.wait_for()
     ben.get_by_role("button", name="◀ Left").click()
     wait_until(lambda: "yes" in row(teacher, "Ben").locator("td.challenge").inner_text(), 30,
                "Ben's challenge to show as met in the teacher's table")
     assert row(teacher, "Ada").locator("td.challenge").inner_text().strip() == "no"
-    ben.context.close()
+    ben.close()
 
     # Sorting the table by the challenge column puts Ben first (descending).
     head = teacher.locator("#table th[data-key=challenge_met]")
@@ -128,7 +142,6 @@ def test_a_whole_lesson_with_three_students(chromium, server):
     head.click()
     assert "Ben" in teacher.locator("#rows tr").first.inner_text()
     teacher.screenshot(path=ARTIFACTS / "lesson_teacher_laptop.png", full_page=True)
-    ada.screenshot(path=ARTIFACTS / "lesson_lab_laptop.png")
 
     # The projector on Ada's bike: her gains and her bike's state, no new bike.
     bikes = len(lab.registry.all())
@@ -146,7 +159,6 @@ def test_a_whole_lesson_with_three_students(chromium, server):
     projector.wait_for_timeout(2000)
     projector.screenshot(path=ARTIFACTS / "lesson_projector.png")
     projector.close()
-    ada.context.close()
 
     # The teacher's page at projector and phone sizes.
     teacher.set_viewport_size({"width": 1920, "height": 1080})
@@ -158,3 +170,5 @@ def test_a_whole_lesson_with_three_students(chromium, server):
     assert not clipped_buttons(teacher), f"clipped buttons: {clipped_buttons(teacher)}"
     teacher.screenshot(path=ARTIFACTS / "lesson_teacher_phone.png", full_page=True)
     teacher.context.close()
+    ada_ctx.close()
+    ben_ctx.close()

@@ -21,13 +21,22 @@ VIEWS = {
     "Top": ((-0.18, -0.08, 0.62), (0.0, -0.07, 0.04)),
 }
 DEFAULT_VIEW = "Behind"
+# On a phone held upright the panel covers the lower half: stand back, and aim below the
+# bike so it sits in the upper half, whole.
+PORTRAIT_DISTANCE = 2.1
+PORTRAIT_DROP_M = 0.16
 FOV_RAD = 0.75  # 43°
 FOLLOW_HEIGHT_M = 0.09  # the point followed: this far up the frame from the contact line
 FOLLOW_STEP_DEG = 0.5  # move the camera only when the lean changed by this much
 
 
-def set_view(camera, name: str) -> None:
+def set_view(camera, name: str, portrait: bool = False) -> None:
     position, look_at = VIEWS[name]
+    if portrait:
+        position = tuple(a + PORTRAIT_DISTANCE * (p - a) for p, a in zip(position, look_at,
+                                                                           strict=True))
+        look_at = (look_at[0], look_at[1], look_at[2] - PORTRAIT_DROP_M)
+        position = (position[0], position[1], position[2] - PORTRAIT_DROP_M)
     camera.position = position
     camera.look_at = look_at
     camera.fov = FOV_RAD
@@ -40,6 +49,8 @@ class CameraControls:
     def __init__(self, client: viser.ClientHandle) -> None:
         self.client = client
         self.following = False
+        self.view = DEFAULT_VIEW
+        self.portrait: bool | None = None  # known once the browser has said its size
         self._followed_lean: float | None = None
         self.buttons = client.gui.add_button_group(
             "Camera", (*VIEWS, "Follow"),
@@ -54,10 +65,24 @@ class CameraControls:
             self._followed_lean = None
             return
         self.following = False
-        set_view(self.client.camera, name)
+        self.view = name
+        set_view(self.client.camera, name, bool(self.portrait))
+
+    def _check_shape(self) -> None:
+        """Re-aim the view when the window turns out to be a phone held upright."""
+        try:
+            aspect = float(self.client.camera.aspect)
+        except Exception:  # the browser has not sent its camera yet
+            return
+        portrait = aspect < 0.9
+        if portrait != self.portrait:
+            self.portrait = portrait
+            if not self.following:
+                set_view(self.client.camera, self.view, portrait)
 
     def refresh(self, lean_deg: float) -> None:
         """In follow mode, aim at the frame as it leans (call at the panel's rate)."""
+        self._check_shape()
         if not self.following or not math.isfinite(lean_deg):
             return
         if self._followed_lean is not None and abs(lean_deg - self._followed_lean) < FOLLOW_STEP_DEG:

@@ -101,7 +101,10 @@ class ParameterControls:
         """The few controls a first lesson needs, each with its hint written under it."""
         gui = self.gui
         with gui.add_folder("Controller"):
-            for name in (n for n, f in self.infos.items() if f.beginner):
+            # The controller's own first (its kind, then its gains), then the rest.
+            first = sorted((n for n, f in self.infos.items() if f.beginner),
+                           key=lambda n: self.infos[n].group != "Controller")
+            for name in first:
                 self.add_field(name, hint_line=True)
                 if name == "controller.kp_nm_rad":
                     self.kp_note = gui.add_markdown("")
