@@ -271,7 +271,12 @@ class SerialRunner:
             client = self.client
             if self.link_state == "connected" and client is not None:
                 try:
-                    client.heartbeat()
+                    hb = client.heartbeat()
+                    if self.mode == "pass" and hb.get("mode") == "stop":
+                        # The robot's staged failsafe disarmed it after a stall of the link
+                        # (EVT LATE, WDT, DISARM); the operator still wants passthrough.
+                        self._log("the robot disarmed after the link stalled: passthrough again")
+                        self._enter_mode("pass")
                     if client.reset_detected.is_set():  # it rebooted: RAM values are back
                         client.reset_detected.clear()
                         client.reload()
