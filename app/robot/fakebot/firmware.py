@@ -7,6 +7,11 @@ repeated request is answered without acting twice, calibrations that take their 
 over the loop (``RUN`` progress, then the answer), modes, the staged link-loss failsafe,
 the tilt cutoff with hysteresis and the output clamp. The body is app.core.simbike's
 SimPlant and the brain control.brain.Brain.
+
+Longer than 400 lines on purpose: the protocol is one state machine (the handshake, the
+open transaction, the remembered answers, the calibration under way, the failsafe stage),
+kept in one class with one handler per verb, as robot.cpp keeps it, so the two can be read
+side by side; the EEPROM image, the transports and the faults live in their own modules.
 """
 
 from __future__ import annotations
