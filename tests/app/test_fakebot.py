@@ -530,3 +530,39 @@ def test_a_preset_survives_a_lossy_line(bot):
             assert c.values_hash == bot.robot.values_hash()
     finally:
         c.close()
+
+
+def test_a_robot_of_protocol_1_is_refused_with_a_clear_message():
+    """A robot whose READY has no proto=2 (firmware 0.1.0) is not trusted with anything."""
+    import socket
+    import threading
+
+    server = socket.create_server(("127.0.0.1", 0))
+    port = server.getsockname()[1]
+    banner = proto.encode("READY", 0, "fw=0.1.0", "schema=494d75ac", "boot=3", "rate=200", "n=28")
+
+    def old_robot():
+        conn, _ = server.accept()
+        with conn:
+            conn.sendall(banner)
+            data = b""
+            while b"\n" not in data:
+                chunk = conn.recv(256)
+                if not chunk:
+                    return
+                data += chunk
+            seq = proto.decode_line(data.split(b"\n")[0])[0].seq
+            conn.sendall(proto.encode("READY", seq, "fw=0.1.0", "schema=494d75ac", "boot=3",
+                                      "rate=200", "n=28"))
+            time.sleep(0.5)
+
+    t = threading.Thread(target=old_robot, daemon=True)
+    t.start()
+    c = RobotClient(f"socket://127.0.0.1:{port}", ready_timeout_s=2.0)
+    try:
+        with pytest.raises(Exception, match=r"speaks protocol 1 and this host speaks 2"):
+            c.connect()
+        assert c.values == {}
+    finally:
+        c.close()
+        server.close()

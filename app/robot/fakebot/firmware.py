@@ -291,6 +291,7 @@ class Robot:
         self.hello = True
         self.staged = None
         self.answers.clear()
+        self.last_commit = (-1, -1, [])
         return [self._ready(s)]
 
     def _cmd_get(self, s: int, a: tuple[str, ...], key: int) -> list[bytes]:
