@@ -34,11 +34,12 @@ from fastapi import APIRouter, Body, HTTPException, Request, Response
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field
 
+from app.core.actions import Push, bounds
 from app.core.params import ParamError, fields
 from app.web.access import is_loopback, token_matches
 from app.web.deps import CallerDep, ClassroomDep, LabDep, RegistryDep, TeacherDep
 from app.web.errors import param_error
-from app.web.models import ParamsPatch, Strict
+from app.web.models import ParamsPatch, ResetIn, Strict
 from app.web.signin import TEACHER_COOKIE
 
 router = APIRouter(tags=["teacher"])
@@ -89,7 +90,7 @@ class ChallengeIn(Strict):
     text: str = Field(..., max_length=500, description="The task, shown in every panel.")
     balance_s: float = Field(10.0, ge=0.0, le=600.0,
                              description="Met after balancing this long in one run...")
-    push_ns: float = Field(0.0, ge=0.0, le=1.0,
+    push_ns: float = Field(0.0, ge=0.0, le=bounds(Push, "impulse_ns")[1],
                            description="...and surviving a push this large (0: no push asked).")
 
 
@@ -98,8 +99,8 @@ class LockIn(Strict):
                               description="Dotted parameter names students may no longer change.")
 
 
-class ResetAllIn(Strict):
-    lean_deg: float = Field(0.0, ge=-45.0, le=45.0)
+class ResetAllIn(ResetIn):
+    """Every bike stood up at one lean, within the one Reset's bounds."""
 
 
 class RobotAccessIn(Strict):
