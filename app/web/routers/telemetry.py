@@ -47,6 +47,9 @@ def _snapshot(session, max_age_s: float) -> str:
     if cached is not None and now - cached[0] < max_age_s:
         return cached[1]
     text = json.dumps(session.state().as_dict())
+    if len(_snapshots) > 200:  # forget bikes nobody streams any more
+        for key in [k for k, (t, _) in _snapshots.items() if now - t > 5.0]:
+            _snapshots.pop(key, None)
     _snapshots[session.id] = (now, text)
     return text
 
