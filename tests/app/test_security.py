@@ -372,6 +372,8 @@ def test_students_read_the_robot_only_if_the_teacher_allows(classroom):
         try:
             robot_id = classroom.lab.robot.id
             assert a.get("/api/robot").status_code == 401
+            assert a.get("/api/state", params={"session": robot_id}).status_code == 403
+            assert t.get("/api/state", params={"session": robot_id}).json()["session_id"] == robot_id
             with httpx.Client(base_url=classroom.url, cookies={"bikelab_seat": robot_id}) as c:
                 assert c.get("/api/state").json()["session_id"] != robot_id
             code, reason = close_of(open_socket(classroom, f"/api/telemetry?session={robot_id}", a))
@@ -381,6 +383,7 @@ def test_students_read_the_robot_only_if_the_teacher_allows(classroom):
             assert t.post("/api/teacher/robot-access",
                           json={"students_may_watch": True}).status_code == 200
             assert a.get("/api/robot").status_code == 200
+            assert a.get("/api/state", params={"session": robot_id}).status_code == 200
             ws = open_socket(classroom, f"/api/telemetry?session={robot_id}", a)
             assert robot_id in ws.recv(timeout=5)
             ws.close()
@@ -445,3 +448,13 @@ def test_a_websocket_refused_for_a_full_lab_says_so(server_factory):
     first.close()
     late.close()
 
+
+
+def test_state_of_another_bike_by_public_id_is_read_only_and_the_robot_stays_hidden(classroom):
+    a, b = student(classroom), student(classroom)
+    ida = a.get("/api/state").json()["session_id"]
+    assert b.get("/api/state", params={"session": ida}).json()["session_id"] == ida
+    assert b.get("/api/state", params={"session": "nope"}).status_code == 404
+    assert b.get("/api/state", params={"session": "robot"}).status_code == 404  # none connected
+    a.close()
+    b.close()
