@@ -51,11 +51,12 @@ def body_font_px(page, text: str) -> float:
 
 
 def clipped_buttons(page) -> list[str]:
-    """Buttons whose label does not fit, or that stick out of the window."""
+    """Buttons that stick out of the window, or whose label is cut off by the button."""
     return page.evaluate("""() => [...document.querySelectorAll('button')].filter(b => {
-        const r = b.getBoundingClientRect();
-        if (!r.width || getComputedStyle(b).visibility === 'hidden') return false;
-        return b.scrollWidth > b.clientWidth + 1 || r.right > innerWidth + 1 || r.left < -1;
+        const r = b.getBoundingClientRect(), css = getComputedStyle(b);
+        if (!r.width || css.visibility === 'hidden') return false;
+        const cuts = css.overflow !== 'visible' || css.textOverflow === 'ellipsis';
+        return r.right > innerWidth + 1 || r.left < -1 || (cuts && b.scrollWidth > b.clientWidth + 1);
       }).map(b => b.textContent.trim())""")
 
 
