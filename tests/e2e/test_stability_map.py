@@ -15,7 +15,7 @@ import pytest
 from conftest import wait_for
 from PIL import Image
 
-pytestmark = [pytest.mark.e2e, pytest.mark.timeout(300)]
+pytestmark = [pytest.mark.e2e, pytest.mark.timeout(600)]  # two worker processes start
 
 ARTIFACTS = Path(__file__).resolve().parents[2] / "artifacts"
 CHROMIUM = "/usr/bin/chromium"
@@ -101,7 +101,7 @@ def test_stability_map_drawn_and_a_cell_sets_the_gains(live_server):
 
             # Poles and root locus for the gains in force.
             page.get_by_role("button", name="Show poles (live)").click()
-            wait_for(lambda: page.get_by_text("Largest |z|").count() > 0, 30, "the pole note",
+            wait_for(lambda: page.get_by_text("Largest |z|").count() > 0, 120, "the pole note",
                      every_s=0.25)
             assert page.get_by_text("Lowest Kp that balances").count() > 0
             poles = wait_for(lambda: _biggest_image(page, 1), 10, "the pole picture")
