@@ -143,7 +143,7 @@ void Robot::end_line() {
 
 void Robot::defaults() {
   for (uint8_t i = 0; i < BIKELAB_N_PARAMS; ++i) values[i] = spec(i).def;
-  brain.cal.set_nominal();
+  values_changed();
 }
 
 int Robot::find_param(const char* name) const {
@@ -283,11 +283,7 @@ void Robot::save() {
 uint8_t Robot::load(bool apply) {
   Stored st;
   io_->eeprom_read(kStoreAddr, &st, sizeof st);
-  if (st.magic != kMagic) {
-    const uint8_t* b = (const uint8_t*)&st;
-    for (uint8_t k = 0; k < sizeof st; ++k) if (b[k] != 0xFF) return 2;
-    return 1;
-  }
+  if (st.magic != kMagic) return st.magic == 0xFFFF ? 1 : 2;  // erased EEPROM reads 0xFF
   if (memcmp(st.schema, BIKELAB_SCHEMA_ID, 8) != 0) return 3;
   if (crc16((const char*)&st, sizeof st - sizeof st.crc) != st.crc) return 4;
   for (uint8_t i = 0; i < BIKELAB_N_PARAMS; ++i) {  // a stored value must still be legal
@@ -306,6 +302,7 @@ uint8_t Robot::load(bool apply) {
 
 void Robot::begin() {
   defaults();
+  brain.cal.set_nominal();
   ee_ = load(true);
   io_->eeprom_read(kBootAddr, &boot_id, sizeof boot_id);
   boot_id = (uint16_t)(boot_id + 1);
@@ -461,13 +458,18 @@ void Robot::handle_line(char* line, uint8_t n, uint32_t now_ms) {
       if (a.seq == seq && a.crc == want && a.n) { ++counters.dup; resend(a); return; }
     }
     Answer* slot = &answers_[answer_next_];
+    uint16_t was_seq = slot->seq, was_crc = slot->crc;  // kept if this request
+    uint8_t was_n = slot->n;                            // leaves nothing to remember
     slot->seq = (uint16_t)seq;
     slot->crc = want;
     slot->n = 0;
     recording_ = slot;
     handle((uint16_t)seq, v, tok[0], tok + 2, (uint8_t)(nt - 2), now_ms);
     recording_ = 0;
-    if (!slot->n) return;  // nothing answered (HELLO, or a calibration under way)
+    if (!slot->n) {  // nothing to remember (a calibration under way, a long answer)
+      if (v != V_HELLO) { slot->seq = was_seq; slot->crc = was_crc; slot->n = was_n; }
+      return;
+    }
     // A COMMIT that took is also kept apart, for a repeat after any number of lines.
     if (slot->body[0] == 'A' && v == V_COMMIT)
       memcpy(&answers_[kRemembered], slot, sizeof *slot);
@@ -560,8 +562,7 @@ void Robot::handle(uint16_t seq, uint8_t v, char* verb, char** args, uint8_t nar
     return;
   }
   if (v == V_RESET) {
-    for (uint8_t i = 0; i < BIKELAB_N_PARAMS; ++i) values[i] = spec(i).def;
-    values_changed();
+    defaults();
     dirty_ = true;
     ack_hash(seq, PSTR("RESET"), true);
     return;
@@ -611,12 +612,12 @@ void Robot::handle(uint16_t seq, uint8_t v, char* verb, char** args, uint8_t nar
   }
   if (v == V_TEL) {
     float rate;
-    if (nargs != 1 || !parse_num(args[0], &rate) || rate < 0 || rate > kTelMaxHz) {
+    // 0 (off) or 1..100 Hz: every k-th loop, k = 2..200
+    if (nargs != 1 || !parse_num(args[0], &rate) || !(rate == 0 || (rate >= 1 && rate <= kTelMaxHz))) {
       nak_P(seq, PSTR("TEL range 0 100 Hz"));
       return;
     }
     tel_every_ = rate == 0 ? 0 : (uint8_t)lroundf((float)BIKELAB_RATE_HZ / rate);
-    if (rate != 0 && tel_every_ == 0) tel_every_ = 1;
     open_P("ACK", seq, PSTR("TEL"));
     word_num(tel_every_ ? (float)BIKELAB_RATE_HZ / (float)tel_every_ : 0.0f);
     end_line();

@@ -77,7 +77,7 @@ class Eeprom:
         raw = self.read(STORE_ADDR, size + 2)
         (magic,) = struct.unpack_from("<H", raw)
         if magic != MAGIC:
-            return "blank" if raw == b"\xff" * len(raw) else "magic"
+            return "blank" if magic == 0xFFFF else "magic"  # erased EEPROM reads 0xFF
         if raw[2:10] != schema.encode():
             return "schema"
         if crc16(raw[:size]) != struct.unpack_from("<H", raw, size)[0]:

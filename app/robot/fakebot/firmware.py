@@ -243,7 +243,7 @@ class Robot:
                 out = [self._nak(s, v, "verb")]
             else:
                 out = handler(s, a, key)
-        if v not in UNCACHED and v != "HELLO" and out and not out[0].startswith(b"RUN ") \
+        if v not in UNCACHED and out and not out[0].startswith((b"RUN ", b"READY ")) \
                 and len(out[0]) - 6 <= ANSWER_MAX:
             self.answers.append((s, key, out[:1]))  # the answer's first line
         return out
@@ -471,9 +471,10 @@ class Robot:
 
     def _cmd_tel(self, s: int, a: tuple[str, ...], key: int) -> list[bytes]:
         rate = proto.parse_num(a[0]) if len(a) == 1 else None
-        if rate is None or not 0 <= rate <= TEL_MAX_HZ:
+        rate = None if rate is None else _f32(rate)  # as the robot holds it (1e-50 is 0)
+        if rate is None or not (rate == 0 or 1 <= rate <= TEL_MAX_HZ):
             return [self._nak(s, "TEL", "range", 0, TEL_MAX_HZ, "Hz")]
-        self.tel_every = 0 if rate == 0 else max(1, round(FIRMWARE_RATE_HZ / rate))
+        self.tel_every = 0 if rate == 0 else math.floor(FIRMWARE_RATE_HZ / rate + 0.5)
         actual = 0 if rate == 0 else FIRMWARE_RATE_HZ / self.tel_every
         return [proto.encode("ACK", s, "TEL", float(actual) if actual % 1 else int(actual))]
 
