@@ -21,6 +21,7 @@ from __future__ import annotations
 import enum
 import hmac
 import ipaddress
+import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -208,6 +209,8 @@ class SessionView:
 
     def _authorize(self, command: Command, names: Iterable[str] = ()) -> None:
         authorize(self.caller, self._rules(), command, self._session.id, names)
+        if self.caller.owns == self._session.id:  # the student's own activity (the class table)
+            self._session.last_seen = time.monotonic()
 
     def update_params(self, patch: dict[str, Any]) -> LabParams:
         names = flatten(patch) if isinstance(patch, dict) else {}
