@@ -254,6 +254,7 @@ class SerialRunner:
     def _install(self, client: RobotClient, reconnect: bool = False) -> None:
         """A fresh connection: its values, the chosen mode, the display callbacks."""
         self.client = client
+        client.on_event = self._on_robot_event
         with self.lock:  # robot time goes on across a reconnection
             self._tel = self._raw = None
             self._last_cycle = None
@@ -603,6 +604,9 @@ class SerialRunner:
             "boot_id": client.boot_id if client is not None else None,
             "values": self.robot_values(),
             "client": dict(client.stats.__dict__) if client is not None else {},
+            # the robot's own loop from its last heartbeat: hz, over (periods skipped),
+            # late (host silences over half the watchdog), dirty (unsaved values)
+            "robot_loop": dict(client.health) if client is not None else {},
             "passthrough": self.passthrough_stats(),
             "state": {"t_s": st.t_s, "lean_est_deg": st.lean_est_deg,
                       "wheel_speed_rad_s": st.wheel_speed_rad_s, "pwm_duty": st.pwm_duty,
@@ -611,6 +615,14 @@ class SerialRunner:
         }
 
     # ---- listeners and the panel's status lines -------------------------------------------
+    def _on_robot_event(self, ev: proto.Event) -> None:
+        """The robot's warnings, into the link's history (the panel shows the last ones)."""
+        if ev.what == "LATE":
+            gap = ev.args[0] if ev.args else "?"
+            self._log(f"the robot waited {gap} ms for the host: over half its watchdog time")
+        elif ev.what in ("WDT", "DISARM", "EEPROM"):
+            self._log(f"robot event {ev.what} {' '.join(ev.args)}".rstrip())
+
     def _log(self, text: str) -> None:
         self.events.append(f"{time.strftime('%H:%M:%S')} {text}")
 

@@ -88,7 +88,7 @@ def test_write_shows_the_echoed_value_and_a_nak_changes_nothing(robot_server):
 
         # The robot's telemetry drives the same state every display reads.
         assert wait_for(lambda: robot.state().t_s > 0.5)
-        r = httpx.get(f"{srv.url}/api/state", cookies={"bikelab_session": ROBOT_ID})
+        r = httpx.get(f"{srv.url}/api/state", params={"session": ROBOT_ID})
         assert r.json()["session_id"] == ROBOT_ID and "real robot" in r.json()["status"]
         assert len(robot.history(5.0)) > 10
 
@@ -269,3 +269,20 @@ def _try(fn):
         return fn()
     except KeyError:
         return None
+
+
+def test_the_robots_loop_and_its_warnings_reach_the_status(robot_server):
+    """HB's loop rate, overruns and late count are in the status; EVT LATE and WDT are in
+    the link's history before the robot disarms, and passthrough is taken up again."""
+    srv = robot_server
+    with FakeBot(transport="tcp", boot_s=0.1) as bot:
+        connect(srv, bot.url, mode="pass")
+        assert wait_for(lambda: status(srv)["robot_loop"].get("hz", 0) > 0, timeout_s=10)
+        loop = status(srv)["robot_loop"]
+        assert {"hz", "over", "late", "dirty"} <= set(loop)
+        # The host stalls: the robot warns, holds, disarms; the runner takes up passthrough.
+        bot.robot.last_host_s -= 10.0
+        assert wait_for(lambda: any("over half its watchdog" in e for e in status(srv)["events"]),
+                        timeout_s=10)
+        assert wait_for(lambda: any("DISARM" in e for e in status(srv)["events"]), timeout_s=10)
+        assert wait_for(lambda: bot.robot.mode == "pass", timeout_s=10)
