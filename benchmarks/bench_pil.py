@@ -12,7 +12,7 @@ Prints
   - the largest push recovered (push at 1 s, upright at 4 s, bisection), both brains, both
     directions, against the physical bound of benchmarks/push_recovery.py.
 
-Run:  PYTHONPATH=. .venv/bin/python benchmarks/bench_pil.py [--seed 0] [--iters 6]
+Run:  PYTHONPATH=. .venv/bin/python benchmarks/bench_pil.py [--seed 0] [--iters 6] [--no-push]
 """
 
 from __future__ import annotations
@@ -81,6 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--iters", type=int, default=6, help="bisection steps per push figure")
+    ap.add_argument("--no-push", action="store_true", help="skip the push bisections (slow)")
     args = ap.parse_args(argv)
     pil = _pil()
     params = LabParams()
@@ -123,6 +124,8 @@ def main(argv: list[str] | None = None) -> int:
               f"RMS {s.rms_lean_deg:.3f}°, final {s.final_lean_deg:+.3f}°, "
               f"settled in {s.settle_time_s}")
 
+    if args.no_push:
+        return 0
     d = params.derived()
     j_lim = d["pivot_inertia_kgm2"] * d["recovery_limit_rad_s"] / params.bike.wheel_axle_height_m
     found = {}
