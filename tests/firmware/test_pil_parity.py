@@ -40,9 +40,6 @@ KNOWN: dict[str, str] = {
     "CAL results": "the gyro bias is each body's own noise; and with a blank EEPROM fakebot "
                    "keeps a factory accelerometer calibration where the firmware has the "
                    "nominal 256 counts/g and no bias (fakebot is wrong)",
-    "values hash": "the printed values agree but a stored float32 differs in its last bit: "
-                   "the firmware parses and quantises in single precision (AVR double is "
-                   "float), fakebot rounds exactly (the firmware is wrong)",
 }
 
 
