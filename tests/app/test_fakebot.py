@@ -146,7 +146,9 @@ def test_passthrough_watchdog_stops_the_wheel(bot, client):
         client.command(0, 1, 50)
         time.sleep(0.005)
         return client.raw[-1].pwm == 50 and client.raw[-1].in2 == 1
-    assert wait_for(back)
+    # (the full-duty kick may have tipped the bike past its cut-off: it is stood up again
+    # after 2 s and re-arms after its hold time)
+    assert wait_for(back, timeout_s=10)
 
 
 def test_stop_is_always_accepted(bot, client):
