@@ -557,28 +557,32 @@ class SerialRunner:
         return gains_text(client)
 
     def restore_gains(self, text: str) -> dict[str, str]:
-        """Write every value of an exported file: refused whole if any line is bad."""
+        """Write every value of an exported file: refused whole if any line is bad, and
+        written whole or not at all (one transaction: no re-arm/cut-off conflict halfway,
+        one round trip on a clean line)."""
         client = self.client
         if client is None or not self.connected:
             raise NotConnected("no robot is connected")
         wanted = parse_gains(text, client.values)
         todo = {n: v for n, v in wanted.items() if client.values[n].text != v}
-        written: dict[str, str] = {}
-        last: RobotWriteError | None = None
-        for _ in range(2):  # a conflict (re-arm vs cut-off) resolves on the second pass
-            left = {}
-            for name, value in todo.items():
-                try:
-                    written[name] = self.set(name, value_for(name, value))
-                except RobotWriteError as exc:
-                    if exc.reason != "conflict":
-                        raise
-                    left[name], last = value, exc
-            todo = left
-            if not todo:
-                return written
-        assert last is not None
-        raise last
+        if not todo:
+            return {}
+        try:
+            results = client.write_many({n: value_for(n, v) for n, v in todo.items()})
+        except RobotTimeout:
+            raise RobotWriteError("gains", "timeout", "the robot did not answer; nothing is "
+                                  "shown as applied") from None
+        except RobotError as exc:
+            raise RobotWriteError("gains", "link", f"gains: {exc}") from None
+        with self.lock:
+            self._sync_params()
+        refused = [r for r in results.values() if not r.ok and r.reason != "aborted"]
+        if refused:
+            r = refused[0]
+            raise RobotWriteError(r.name, r.reason, f"the robot refused {r.name} = "
+                                  f"{todo[r.name]} ({r.reason}); nothing was written",
+                                  r.lo, r.hi, r.unit, r.value)
+        return {n: r.value for n, r in results.items()}
 
     def passthrough_stats(self) -> dict[str, float]:
         with self.lock:
