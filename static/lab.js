@@ -126,8 +126,8 @@
   else askName();
 
   // ---- 3. projector: the bike, the status and the plots, large ----------------------------
-  // Controls are hidden (a projector is watched, not used) and the panel widened, so the
-  // bike and two plots fill the screen. The panel's parts are found by their titles.
+  // The run controls and the tab titles are hidden (a projector is watched, not used), so
+  // the status, the gains and the plots come first, in large type. Parts are found by title.
   function byText(text) {
     return document.evaluate(`//*[normalize-space(text())='${text}' and not(self::label)]`,
       document, null, XPathResult.FIRST_ORDERED_NODE_TYPE, null).singleNodeValue;
@@ -147,11 +147,7 @@
     }
     const tabs = document.querySelector('[role="tablist"]');
     if (tabs) {
-      let group = tabs.parentElement;
-      while (group && group.parentElement && !group.querySelector('[role="tabpanel"]')) group = group.parentElement;
-      if (group) group.classList.add("bikelab-hidden");
-      const panel = floating(tabs);
-      if (panel) panel.classList.add("bikelab-wide");
+      tabs.classList.add("bikelab-hidden"); // the Lab tab stays: the gains, read-only here
     }
   }
   // A phone: the panel is a sheet across the whole width, under the bike.

@@ -260,7 +260,7 @@ class ParameterControls:
             if bool(handle.disabled) != is_locked:
                 handle.disabled = is_locked
                 base = label_for(self.infos[name])
-                handle.label = f"{base} 🔒 locked" if is_locked else base
+                handle.label = f"{base}, locked" if is_locked else base
 
     def _show_lqr(self, params: LabParams) -> None:
         if self.lqr_text is None:
