@@ -72,20 +72,28 @@ def main() -> None:
 
     step = max(len(ps) // args.scalar_cells, 1)
     cells = ps[::step][: args.scalar_cells]
-    scalar_rates = []
+    scalar_rates, step_rates = [], []
     for _ in range(args.repeat):
         t0 = time.perf_counter()
+        stepping = 0.0
         for p in cells:
-            run(SimBike(p, 0, 3.0), args.duration, push)
+            bike = SimBike(p, 0, 3.0)
+            t1 = time.perf_counter()
+            run(bike, args.duration, push)
+            stepping += time.perf_counter() - t1
         scalar_rates.append(len(cells) * args.duration / (time.perf_counter() - t0))
+        step_rates.append(len(cells) * args.duration / stepping)
     rs = statistics.median(scalar_rates)
+    rstep = statistics.median(step_rates)
     rb = bike_s / tb
     print(f"batch: {n}×{n} map of {args.duration:g} s runs = {bike_s:.0f} bike-seconds "
           f"in {tb:.2f} s (median of {args.repeat}; runs {', '.join(f'{t:.2f}' for t in batch_times)})")
     print(f"batch: {rb:.0f} bike-s per wall s (target >= 1600, map <= 5 s: "
           f"{'met' if tb <= 5.0 else 'NOT met'})")
-    print(f"scalar simulate: {rs:.0f} bike-s per wall s ({len(cells)} cells of the same map)")
-    print(f"ratio batch/scalar: {rb / rs:.1f}×")
+    print(f"scalar simulate: {rs:.0f} bike-s per wall s ({len(cells)} cells of the same map, "
+          f"with SimBike's construction and boot calibration as simulate does); "
+          f"{rstep:.0f} bike-s per wall s stepping alone")
+    print(f"ratio batch/scalar: {rb / rs:.1f}× ({rb / rstep:.1f}× against the stepping alone)")
 
 
 def agreement(n: int) -> None:
