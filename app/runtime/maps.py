@@ -1,7 +1,8 @@
 """Stability maps and pole pictures, computed in processes of their own, one at a time.
 
 Every panel of the server sends its requests here. Two lanes, each one worker process
-started on first use at a lower priority than the real-time loop:
+started on first use, scheduled on spare CPU only (Linux's SCHED_IDLE, else nice 19), so
+the real-time loop and the server always go first:
 
 - ``map``: a gain map (``app.core.sweep.sweep`` then ``map_picture``), a few seconds;
 - ``poles``: the pole and root-locus picture for the gains in force, a fraction of one.
@@ -90,10 +91,14 @@ class _Progress:
 
 def _serve(inbox, outbox) -> None:
     """The worker process: compute each request, report progress and the result."""
+    # Only spare CPU: the real-time loop and the server always go first.
     try:
-        os.nice(10)
-    except OSError:
-        pass
+        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    except (AttributeError, OSError):
+        try:
+            os.nice(19)
+        except OSError:
+            pass
     import matplotlib.backends.backend_agg  # noqa: F401
 
     import app.core.sweep  # noqa: F401 - the imports take seconds: pay them before a request
