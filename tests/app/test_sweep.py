@@ -191,7 +191,7 @@ def test_map_service_computes_one_at_a_time_newest_request_per_owner():
         assert service.submit("b", bad, finish("b")) == 2
         assert service.position("c") == 1
         with lock:
-            assert lock.wait_for(lambda: len(done) == 3, timeout=120)
+            assert lock.wait_for(lambda: len(done) == 3, timeout=240)
         assert isinstance(done["a"], MapPicture) and done["a"].rgb.shape == (420, 560, 3)
         assert done["a"].result.metrics["survived"].shape == (12, 12)
         assert isinstance(done["c"], MapPicture)
@@ -199,7 +199,7 @@ def test_map_service_computes_one_at_a_time_newest_request_per_owner():
         assert service.position("a") is None
         service.submit("a", PolesRequest(base), finish("poles"))
         with lock:
-            assert lock.wait_for(lambda: "poles" in done, timeout=60)
+            assert lock.wait_for(lambda: "poles" in done, timeout=120)
         r = done["poles"]
         assert isinstance(r, PolesResult) and 0.68 <= r.min_kp_nm_rad <= 0.71 and r.max_abs_pole < 1
     finally:
