@@ -306,6 +306,7 @@ class SweepResult:
     duration_s: float
     pushes: tuple[tuple[float, float], ...]
     sensors: str
+    push_time_s: float = 1.0  # where max_push_ns pushes
 
     def cell_params(self, ix: int, iy: int | None = None) -> LabParams:
         return cell_params(self.base, self.x, self.y, ix, iy)
@@ -392,7 +393,8 @@ def sweep(base: LabParams, x: Axis, y: Axis | None = None, *, duration_s: float 
                                          progress=part(share, 1.0 - share))
     shape = (y.n, x.n) if y else (x.n,)
     return SweepResult(base, x, y, {k: v.reshape(shape) for k, v in values.items()},
-                       lean0_deg, duration_s, tuple(pushes), sensors)
+                       lean0_deg, duration_s, tuple(pushes), sensors,
+                       pushes[0][0] if pushes else push_time_s)
 
 
 def write_csv(result: SweepResult, path: str) -> None:
@@ -673,7 +675,10 @@ def _draw_map(fig, result: SweepResult, metric: str, marker, title_size: int = 9
             if math.isfinite(bound) and axis.lo <= bound <= axis.hi and abs(bound - mgl) > 1e-3:
                 draw(bound, color="#1c7ed6", ls=":", lw=1.5,
                      label=f"lowest Kp, linear ({result.base.controller.kind}) = {bound:.3f}")
-    push = ", ".join(f"{j:g} N·s at {t:g} s" for t, j in result.pushes) or "no push"
+    if metric == "max_push_ns":
+        push = f"largest push at {result.push_time_s:g} s (bisection)"
+    else:
+        push = ", ".join(f"{j:g} N·s at {t:g} s" for t, j in result.pushes) or "no push"
     ax.set_title(f"{result.base.controller.kind}: {metric} over {result.duration_s:g} s, "
                  f"start {result.lean0_deg:g}°, {push}", fontsize=title_size)
     ax.legend(loc="upper right", fontsize=7, framealpha=0.8)
