@@ -91,7 +91,7 @@ def _estimator_for(p: LabParams, sensors: str) -> str:
     kind = p.estimator.kind
     if kind not in ESTIMATORS:
         raise SweepError(f"the batch simulator has no {kind!r} estimator; use "
-                         f"estimator.kind=complementary, gravity or gyro, or sensors=true")
+                         f"estimator.kind=complementary, gravity or gyro, or the true lean (--sensors true)")
     return kind
 
 
