@@ -43,6 +43,12 @@ def test_lesson_1_in_the_panel_and_the_teachers_grid(classroom):
             page = new_page(browser, "projector")
             page.set_default_timeout(SLOW_MS)
             open_lab(page, f"{url}/lab/")
+            # The lab asks a student for a name, for the teacher's tables.
+            name_box = page.locator("#bikelab-name-input")
+            name_box.wait_for()
+            name_box.fill("Ada")
+            page.locator("#bikelab-name button").click()
+            page.locator("#bikelab-name").wait_for(state="detached")
             page.get_by_role("tab", name="Lessons").click()
             choose(page, "Lesson", "1. Why it falls")
             page.get_by_text("Predict the fall").first.wait_for()
@@ -72,6 +78,8 @@ def test_lesson_1_in_the_panel_and_the_teachers_grid(classroom):
             measured = step["results"][0]["target"]
             assert f"{guess:.3g} s" in text and f"{measured:.3g} s" in text, text
             page.get_by_text("Pass.").first.wait_for()
+            page.mouse.move(10, 400)  # no tooltip over the step
+            verdict.scroll_into_view_if_needed()
             page.screenshot(path=ARTIFACTS / "lessons_step.png")
 
             # The teacher signs in; the grid shows this student's one step of two.
@@ -81,10 +89,10 @@ def test_lesson_1_in_the_panel_and_the_teachers_grid(classroom):
             teacher.locator("#token").fill(TOKEN)
             teacher.locator("#login-btn").click()
             teacher.locator("#lessons-grid table").wait_for()
-            wait_until(lambda: teacher.locator(
-                f"#lessons-grid tr:has-text('{sid}') td[data-lesson='01-falling']").count() == 1,
-                15, "the student's row in the grid")
-            cell = teacher.locator(f"#lessons-grid tr:has-text('{sid}') td[data-lesson='01-falling']")
+            row = teacher.locator(f"#lessons-grid tr[data-session='{sid}']")
+            wait_until(lambda: row.count() == 1, 15, "the student's row in the grid")
+            assert row.locator("td").first.inner_text().startswith("Ada")
+            cell = row.locator("td[data-lesson='01-falling']")
             wait_until(lambda: cell.inner_text().strip() == "1/2", 10, "the grid to show 1/2")
             teacher.locator("#lessons-grid").scroll_into_view_if_needed()
             teacher.screenshot(path=ARTIFACTS / "lessons_teacher_grid.png", full_page=True)
