@@ -239,7 +239,7 @@ class LessonsTab:
         self._show_series(view["series"])
         lines = []
         for r in view["results"]:
-            mark = "✅" if r["passed"] else "❌"
+            mark = "✓" if r["passed"] else "✗"
             lines.append(f"{mark} {r['message']}")
         self.results.content = "  \n".join(lines)
         self.hints.content = ("**Hints**  \n" + "  \n".join(f"{i + 1}. {h}" for i, h in
