@@ -22,8 +22,11 @@ if TYPE_CHECKING:
 
 
 def wait_for(cond: Callable[[], Any], timeout_s: float = 5.0, what: str = "the condition",
-             every_s: float = 0.01) -> Any:
+             every_s: float = 0.05) -> Any:
     """Poll ``cond`` every ``every_s`` until it returns something true, and return that.
+
+    The default poll leaves a loaded machine's server room to work (many conditions ask
+    it over HTTP); pass a shorter ``every_s`` for a cheap in-process condition.
 
     On timeout, fail the test with ``what`` in the message (so ``assert wait_for(...)`` and a
     bare ``wait_for(...)`` both fail there). Import it with ``from conftest import wait_for``.
