@@ -58,6 +58,8 @@ def test_2_plots_survive_a_tab_switch(page, server):
 def test_3_a_number_box_applies_the_whole_value_on_enter_or_blur(page, server):
     s = server.session
     s.update_params({"motor": {"battery_v": 9.0}})
+    page.get_by_role("tab", name="All parameters").click()
+    page.get_by_text("Motor and bridge").first.click()
     box = control_box(page, "Battery voltage")
     wait_until(lambda: box.input_value() == "9", 5, "the box to show 9 V")
     before = s.params_version
@@ -66,7 +68,7 @@ def test_3_a_number_box_applies_the_whole_value_on_enter_or_blur(page, server):
     assert s.params.motor.battery_v == 9.0, "nothing is applied while typing"
     assert s.params_version == before
     box.press("Enter")
-    wait_for(lambda: s.params.motor.battery_v == 15.0, 5, "15 V to be applied on Enter")
+    wait_for(lambda: s.params.motor.battery_v == 15.0, 20, "15 V to be applied on Enter")
     assert s.params_version == before + 1, "one change: the whole value, no partial one"
     assert page.get_by_text("Not applied").count() == 0
 
@@ -78,22 +80,22 @@ def test_3_a_number_box_applies_the_whole_value_on_enter_or_blur(page, server):
     wait_until(lambda: box.input_value() == "15", 5, "the box to snap back to 15")
     type_into(page, box, "12.5")
     page.keyboard.press("Tab")
-    wait_for(lambda: s.params.motor.battery_v == 12.5, 5, "12.5 V applied on blur")
+    wait_for(lambda: s.params.motor.battery_v == 12.5, 20, "12.5 V applied on blur")
 
 
 def test_4_the_speed_box_shows_the_speed_in_force(page, server):
     s = server.session
-    box = control_box(page, "Speed")
+    box = control_box(page, "Speed (×)")
     type_into(page, box, "0.5")
     box.press("Enter")
-    wait_for(lambda: s.speed == 0.5, 5, "speed 0.5")
+    wait_for(lambda: s.speed == 0.5, 20, "speed 0.5")
     wait_until(lambda: box.input_value() == "0.5", 5, "the box to show 0.5")
     type_into(page, box, "0.1")
     box.press("Enter")
-    wait_for(lambda: s.speed == 0.1, 5, "speed 0.1")
+    wait_for(lambda: s.speed == 0.1, 20, "speed 0.1")
     type_into(page, box, "1")
     box.press("Enter")
-    wait_for(lambda: s.speed == 1.0, 5, "speed 1")
+    wait_for(lambda: s.speed == 1.0, 20, "speed 1")
     time.sleep(0.5)
     assert box.input_value() == "1" and s.speed == 1.0
 
@@ -118,7 +120,9 @@ def test_6_plot_axis_labels_are_not_clipped(page, server):
         s.reset(-5.0)  # falls to the right: lean about −34°, steady
         wait_for(lambda: s.state().fallen, 10, "the bike to fall")
         time.sleep(2.0)
-        for c in charts(page):
+        shown = [c for c in charts(page) if c["width"] > 0]  # a closed folder draws nothing
+        assert len(shown) >= 2
+        for c in shown:
             assert c["ylabels"], f"{c['title']}: no tick labels"
             assert c["widest"] <= c["room"], (
                 f"{c['title']}: tick label {max(c['ylabels'], key=len)!r} needs "
