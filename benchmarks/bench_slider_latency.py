@@ -26,7 +26,8 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from viser_client import Probe  # noqa: E402
 
-from app.web.main import Lab, create_app, free_port  # noqa: E402
+from app.web.lifecycle import Lab, free_port  # noqa: E402
+from app.web.main import create_app  # noqa: E402
 
 TARGET_MS = 5.0 + 10.0  # one control period plus 10 ms
 

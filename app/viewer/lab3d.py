@@ -118,7 +118,7 @@ class Lab3D:
         params = session.params
         with client.atomic():
             scene.update(st, params.bike, params.motor.max_torque_nm)
-        panel = Panel(client, session)
+        panel = Panel(client, session, lessons=getattr(self, "lessons", None))
         for hook in self.panel_hooks:
             try:
                 hook(client, session)

@@ -24,6 +24,7 @@ from app.core.params import ParamError
 from app.runtime.session import Session, SessionState
 from app.viewer.panel.experiments import Experiments
 from app.viewer.panel.files import MyFiles
+from app.viewer.panel.lessons import LessonsTab
 from app.viewer.panel.parameters import ParameterControls, set_text
 from app.viewer.panel.plots import LivePlots
 from app.viewer.panel.run import Readouts, RunControls
@@ -40,7 +41,7 @@ def is_teacher(session) -> bool:
 class Panel:
     """The controls, live plots and readouts of one browser, bound to one session."""
 
-    def __init__(self, client: viser.ClientHandle, session: Session) -> None:
+    def __init__(self, client: viser.ClientHandle, session: Session, lessons=None) -> None:
         self.client = client
         self.session = session
         self.teacher = is_teacher(session)
@@ -52,6 +53,10 @@ class Panel:
         tabs = gui.add_tab_group()
         with tabs.add_tab("Lab", viser.Icon.BIKE):
             self.params.build_beginner()
+        self.lessons = None
+        if lessons is not None:  # the server's LessonBook
+            with tabs.add_tab("Lessons", viser.Icon.BOOK):
+                self.lessons = LessonsTab(client, session, lessons)
         with tabs.add_tab("All parameters", viser.Icon.ADJUSTMENTS):
             self.params.build_all(self._guard)
         with tabs.add_tab("Experiments", viser.Icon.FLASK):
@@ -102,3 +107,5 @@ class Panel:
         self.params.set_locked(locked, force=False)
         self.plots.refresh(push_times)
         self.stability.refresh(st)
+        if self.lessons is not None:
+            self.lessons.refresh()
