@@ -19,9 +19,9 @@ import time
 import numpy as np
 import viser
 
+from app.core.params import BikeParams
 from app.runtime.session import SessionState
 from app.runtime.status import Status
-from sim.params import BikeParams
 
 ALUMINIUM = (196, 200, 206)
 ALUMINIUM_DARK = (150, 156, 164)

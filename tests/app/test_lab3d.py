@@ -283,12 +283,16 @@ def test_a_crooked_imu_explains_the_standing_wheel_speed():
         session.pause()  # five simulated seconds at once: the wheel has settled by then
         for _ in range(2):
             session.single_step(500)
-        note = probe.wait_for(lambda _: next((m for m in probe.markdown_contents()
-                                              if "The wheel keeps turning" in m), None),
-                              timeout=20)
+        def settled_note(_):
+            # The panel may first show the note while the wheel is still spinning up.
+            note = next((m for m in probe.markdown_contents() if "The wheel keeps turning" in m), None)
+            if note is None:
+                return None
+            turning = float(note.split("turning at ")[1].split(" rad/s")[0])
+            return note if -70 < turning < -40 else None
+
+        note = probe.wait_for(settled_note, timeout=20)
         assert "+1.0° crooked" in note and "−Kp·offset/Kw = -52 rad/s" in note
-        turning = float(note.split("turning at ")[1].split(" rad/s")[0])
-        assert -70 < turning < -40, note
     finally:
         probe.close()
         rig.stop()
