@@ -9,7 +9,7 @@ from typing import Annotated
 from fastapi import Depends, HTTPException, Request
 from starlette.requests import HTTPConnection
 
-from app.robot.session import RobotSession
+from app.robot.runner import SerialRunner
 from app.runtime.registry import SessionRegistry
 from app.web.access import (
     Caller,
@@ -100,7 +100,7 @@ def classroom_of(request: Request) -> Classroom:
     return lab_of(request).classroom
 
 
-def robot_of(request: Request) -> RobotSession:
+def robot_of(request: Request) -> SerialRunner:
     return lab_of(request).robot
 
 
@@ -111,4 +111,4 @@ TeacherDep = Annotated[Caller, Depends(require_teacher)]
 RegistryDep = Annotated[SessionRegistry, Depends(registry_of)]
 SettingsDep = Annotated[Settings, Depends(settings_of)]
 ClassroomDep = Annotated[Classroom, Depends(classroom_of)]
-RobotDep = Annotated[RobotSession, Depends(robot_of)]
+RobotDep = Annotated[SerialRunner, Depends(robot_of)]

@@ -20,7 +20,7 @@ import viser
 
 from app.core.lessons import lesson_book
 from app.core.params import LabParams
-from app.robot.session import RobotSession
+from app.robot.runner import SerialRunner
 from app.runtime.loop import RealTimeLoop
 from app.runtime.registry import SessionRegistry
 from app.runtime.session import Session
@@ -61,7 +61,7 @@ class Lab:
         self.registry = SessionRegistry(params, mode=st.mode, cap=st.max_sessions + 1,
                                         idle_s=st.idle_timeout_s, session_factory=factory)
         self.loop = self.simhost or RealTimeLoop(self.registry.all)
-        self.robot = RobotSession(self.registry)  # a real robot on a serial port, if any
+        self.robot = SerialRunner(self.registry)  # a real robot on a serial port, if any
         self.rules = ClassRules(locked=lambda: self.registry.locked)
         self.seats = Seats(self.registry, max_bikes=st.max_sessions,
                            max_per_address=st.max_bikes_per_client)

@@ -16,7 +16,8 @@ from conftest import wait_for
 from app.core.params import ParamError
 from app.robot import protocol as proto
 from app.robot.fakebot import FakeBot
-from app.robot.session import ROBOT_ID, RobotWriteError
+from app.robot.link import RobotWriteError
+from app.robot.runner import ROBOT_ID
 
 KP = "controller.kp_nm_rad"
 TOKEN = "robot-token-0123456789"

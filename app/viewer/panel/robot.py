@@ -3,7 +3,7 @@ save its gains, export and restore them.
 
 The serial port is a physical machine: only the operator gets the controls (a student's
 panel shows the link's status alone), and every action checks again. The actions are the
-ones ``/api/robot`` calls, on the same ``RobotSession``.
+ones ``/api/robot`` calls, on the same ``SerialRunner``.
 """
 
 from __future__ import annotations
@@ -14,7 +14,8 @@ from typing import Any
 import viser
 
 from app.robot.client import RobotError
-from app.robot.session import ROBOT_ID, AlreadyConnected, LinkFailed, NotConnected, RobotSession, list_ports
+from app.robot.link import AlreadyConnected, LinkFailed, NotConnected, list_ports
+from app.robot.runner import ROBOT_ID, SerialRunner
 
 OTHER_PORT = "(type a URL below)"
 MODE_LABELS = {"tune": "tune: the robot's own controller",
@@ -22,7 +23,7 @@ MODE_LABELS = {"tune": "tune: the robot's own controller",
                "stop": "stop: the wheel stops"}
 
 
-def add_robot_folder(client: viser.ClientHandle, session: Any, robot: RobotSession) -> None:
+def add_robot_folder(client: viser.ClientHandle, session: Any, robot: SerialRunner) -> None:
     """Add the folder to ``client``'s panel; ``session`` is its SessionView (``.operator``)."""
     gui = client.gui
     operator = bool(getattr(session, "operator", False))

@@ -17,15 +17,15 @@ from pydantic import Field
 from starlette.concurrency import run_in_threadpool
 
 from app.robot.client import RobotError
-from app.robot.session import (
+from app.robot.link import (
     AlreadyConnected,
     LinkFailed,
     NotConnected,
-    RobotSession,
     RobotWriteError,
     check_url,
     list_ports,
 )
+from app.robot.runner import SerialRunner
 from app.web.access import Command, Refused, authorize
 from app.web.deps import CallerDep, LabDep, TeacherDep, require_teacher
 from app.web.models import Strict
@@ -50,7 +50,7 @@ class SetIn(Strict):
     value: float | int | str = Field(..., description="The value to write (a choice by name).")
 
 
-def robot_of(request: Request) -> RobotSession:
+def robot_of(request: Request) -> SerialRunner:
     return request.app.state.lab.robot
 
 
