@@ -387,6 +387,7 @@ def test_link_loss_warns_then_holds_then_disarms(bot, client):
     events: list[tuple[float, proto.Event]] = []
     client.on_event = lambda e: events.append((time.monotonic(), e))
     client.mode("pass")
+    t_sent = time.monotonic()  # before the last C: the robot's silence starts after this
     client.command(1, 0, 100)
     t0 = time.monotonic()
     assert wait_for(lambda: any(e.what == "DISARM" for _, e in events), timeout_s=2)
@@ -394,7 +395,10 @@ def test_link_loss_warns_then_holds_then_disarms(bot, client):
     assert [e.what for _, e in events] == ["LATE", "WDT", "DISARM"], events
     late, wdt, disarm = (t - t0 for t, _ in events)
     assert 0.08 < late < 0.2 < wdt < 0.3 < 0.4 < disarm < 0.55, (late, wdt, disarm)
-    assert int(events[0][1].args[0]) >= 100  # the gap it saw, in ms
+    # LATE comes once the silence is more than half the 200 ms watchdog, and carries the gap
+    # it saw in whole ms (a 100.4 ms gap reads 100), no longer than the silence seen here
+    gap_ms = int(events[0][1].args[0])
+    assert 100 <= gap_ms <= (events[0][0] - t_sent) * 1000, (gap_ms, events[0][0] - t_sent)
     assert client.raw[-1].pwm == 255 and client.raw[-1].in1 == client.raw[-1].in2 == 0  # brake
     hb = client.heartbeat()
     assert hb["mode"] == "stop" and int(hb["late"]) == 1
