@@ -12,6 +12,7 @@ import viser
 from viser import _messages
 from viser_client import Probe
 
+from app.core.sweep import min_kp
 from app.runtime.loop import RealTimeLoop
 from app.runtime.session import Session
 from app.viewer.lab3d import Lab3D
@@ -98,10 +99,9 @@ def test_panel_is_generated_from_the_schema_and_drives_the_session(rig: Rig):
         kp = probe.wait_for(lambda _: _try(lambda: probe.gui("Lean gain Kp")))
         assert kp["props"]["label"] == "Lean gain Kp (N·m/rad)"
         assert kp["props"]["min"] == 0.0 and kp["props"]["max"] == 10.0
-        mgl = session.params.derived()["min_kp_nm_rad"]
-        assert any(abs(mark["value"] - round(mgl, 2)) < 1e-9 for mark in kp["props"]["_marks"])
-        assert "m·g·l" in (kp["props"]["hint"] or "")
-        probe.wait_for(lambda _: any(f"Kp must exceed **{mgl:.2f} N·m/rad**" in c
+        bound = min_kp(session.params)  # the default pid_wheel's, with its Kd and Kw
+        assert any(abs(mark["value"] - round(bound, 2)) < 1e-9 for mark in kp["props"]["_marks"])
+        probe.wait_for(lambda _: any(f"Kp must exceed **{bound:.2f} N·m/rad**" in c
                                      for c in probe.markdown_contents()))
         for label in ("Lean-rate gain Kd", "Integral gain Ki", "Wheel-speed gain Kw",
                       "Seed law gain c", "Accelerometer smoothing α", "Torque constant k_t",
@@ -118,10 +118,10 @@ def test_panel_is_generated_from_the_schema_and_drives_the_session(rig: Rig):
         probe.send(_messages.GuiUpdateMessage(kp["uuid"], {"value": 2.5}))
         probe.wait_for(lambda _: session.params.controller.kp_nm_rad == 2.5, timeout=3.0)
 
-        # Below m·g·l the panel warns.
+        # Below the bound the panel warns.
         probe.send(_messages.GuiUpdateMessage(kp["uuid"], {"value": 0.3}))
-        probe.wait_for(lambda _: any("below m·g·l" in c for c in probe.markdown_contents()),
-                       timeout=3.0)
+        probe.wait_for(lambda _: any("Kp = 0.30 is below" in c and "cannot balance" in c
+                                     for c in probe.markdown_contents()), timeout=3.0)
 
         # A refused value changes nothing, says why, and the slider snaps back.
         rate = probe.gui("Control loop rate")
@@ -316,5 +316,59 @@ def test_my_csv_downloads_the_bikes_telemetry(rig: Rig):
         body = b"".join(m["content"] for m in sorted(parts, key=lambda m: m["part_index"]))
         text = body.decode()
         assert text.startswith(csv_header()) and len(text.splitlines()) > 10
+    finally:
+        probe.close()
+
+
+def _kp_marks(probe: Probe, uuid: str):
+    """The Kp slider's marks as last sent: (value, label) pairs."""
+    marks = None
+    for m in probe.snapshot():
+        if m.get("uuid") != uuid:
+            continue
+        if m["type"] == "GuiSliderMessage":
+            marks = m["props"]["_marks"]
+        elif m["type"] == "GuiUpdateMessage" and "_marks" in m["updates"]:
+            marks = m["updates"]["_marks"]
+    return [(mk["value"], mk["label"]) for mk in marks or ()]
+
+
+def test_the_kp_mark_shows_the_bound_of_the_controller_in_force(rig: Rig):
+    """pid_wheel's least Kp (≈0.70 with its Kd and Kw) is more than m·g·l (0.63): the mark,
+    its label and the note follow the controller and its gains; off and seed get no mark."""
+    probe = Probe(rig.port)
+    session = rig.sessions[0]
+    mgl = session.params.derived()["min_kp_nm_rad"]
+    kd0 = session.params.controller.kd_nm_s_rad
+    try:
+        kp = probe.wait_for(lambda _: _try(lambda: probe.gui("Lean gain Kp")))
+        bound = min_kp(session.params)
+        assert 0.66 < bound < 0.73 and bound > mgl + 0.03
+        probe.wait_for(lambda _: (round(bound, 2), "min (Kd, Kw)") in _kp_marks(probe, kp["uuid"]))
+        assert (10.0, "10") in _kp_marks(probe, kp["uuid"])
+        assert not any(abs(v - round(mgl, 2)) < 1e-9 for v, _ in _kp_marks(probe, kp["uuid"]))
+        probe.wait_for(lambda _: any(f"Kp must exceed **{bound:.2f} N·m/rad** (pid_wheel" in c
+                                     for c in probe.markdown_contents()))
+
+        # Another Kd moves the bound (the mark is the loop's, not a constant).
+        session.update_params({"controller": {"kd_nm_s_rad": 0.15}})
+        moved = min_kp(session.params)
+        assert abs(moved - bound) > 0.005
+        probe.wait_for(lambda _: (round(moved, 2), "min (Kd, Kw)") in _kp_marks(probe, kp["uuid"]))
+
+        # pid: nothing else holds the bike, the bound is m·g·l.
+        session.update_params({"controller": {"kind": "pid"}})
+        probe.wait_for(lambda _: _kp_marks(probe, kp["uuid"]) == [(round(mgl, 2), "m·g·l"),
+                                                                 (10.0, "10")])
+        probe.wait_for(lambda _: any(f"Kp must exceed **{mgl:.2f} N·m/rad** (m·g·l)" in c
+                                     for c in probe.markdown_contents()))
+
+        # off and seed: Kp does not act, no bound is marked.
+        for kind in ("off", "seed"):
+            session.update_params({"controller": {"kind": kind}})
+            probe.wait_for(lambda _: _kp_marks(probe, kp["uuid"]) == [(10.0, "10")])
+        session.update_params({"controller": {"kind": "pid_wheel", "kd_nm_s_rad": kd0}})
+        probe.wait_for(lambda _: (round(min_kp(session.params), 2), "min (Kd, Kw)")
+                       in _kp_marks(probe, kp["uuid"]))
     finally:
         probe.close()

@@ -20,15 +20,19 @@ one to run always leaves the newest value in force.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
 import viser
+from viser._messages import GuiSliderMark  # the wire form of a slider's mark (viser's own)
 
 from app.core.params import FieldInfo, LabParams, ParamError, fields, flatten, unflatten
 from app.core.simbike import lqr_design
+from app.core.sweep import min_kp
 
 TOUCH_GRACE_S = 0.5  # a control touched this recently is mid-update: don't yank it
 # The controller's folders sit on the Lab tab; every other group is a folder of the
@@ -47,6 +51,46 @@ def hint_for(info: FieldInfo) -> str:
         return info.description
     rng = f"{info.lo:g} to {info.hi:g} {info.unit}".rstrip()
     return f"{info.description} Range {rng}."
+
+
+def kp_bound(params: LabParams) -> tuple[float, str, str]:
+    """The least Kp that balances under the chosen controller with its other gains as they
+    are: (value, the slider mark's label, a sentence saying which bound it is).
+
+    ``pid`` has nothing but the lean loop: the bound is m·g·l. ``pid_wheel``'s wheel-speed
+    term takes some of the lean gain's restoring torque, so it needs more than m·g·l (about
+    0.70 N·m/rad by default, against m·g·l = 0.63); the linearised loop at the control rate
+    gives the exact figure (``app.core.sweep.min_kp``). Under ``off``, ``seed`` or ``lqr``
+    Kp does not act: NaN and no mark.
+    """
+    c = params.controller
+    mgl = params.derived()["min_kp_nm_rad"]
+    if c.kind == "pid":
+        return mgl, "m·g·l", f"Kp must exceed **{mgl:.2f} N·m/rad** (m·g·l) before anything can balance."
+    if c.kind != "pid_wheel":
+        return math.nan, "", ""
+    try:
+        bound = min_kp(params)
+    except (ValueError, ArithmeticError, np.linalg.LinAlgError):
+        bound = math.nan
+    gains = f"Kd {c.kd_nm_s_rad:g}, Kw {c.kw_nm_s_rad:g}"
+    if not math.isfinite(bound):
+        return math.nan, "", (f"No Kp up to {params_hi('controller.kp_nm_rad'):g} N·m/rad "
+                              f"balances pid_wheel with {gains} (m·g·l = {mgl:.2f}).")
+    return bound, "min (Kd, Kw)", (
+        f"Kp must exceed **{bound:.2f} N·m/rad** (pid_wheel's least Kp with {gains}; "
+        f"more than m·g·l = {mgl:.2f}) before the bike can balance.")
+
+
+def params_hi(name: str) -> float:
+    return {f.name: f for f in fields()}[name].hi
+
+
+def kp_marks(params: LabParams, hi: float) -> tuple:
+    """The Kp slider's marks: the bound in force (if any) and the top of the range."""
+    bound, label, _ = kp_bound(params)
+    top = (hi, f"{hi:g}")
+    return ((round(bound, 2), label), top) if math.isfinite(bound) else (top,)
 
 
 def wants_number_box(info: FieldInfo) -> bool:
@@ -161,7 +205,7 @@ class ParameterControls:
                 lo, hi, step = int(lo), int(hi), int(step)
             marks = None
             if name == "controller.kp_nm_rad":
-                marks = ((round(self._mgl(), 2), "m·g·l"), (hi, f"{hi:g}"))
+                marks = kp_marks(self.session.params, hi)
             handle = gui.add_slider(label, lo, hi, step, value, hint=hint, marks=marks)
         handle.on_update(self._field_callback(name, handle))
         self.inputs[name] = handle
@@ -216,14 +260,7 @@ class ParameterControls:
         self._synced_version = version
         self._show_acting(flat)
         mgl = self._mgl(params)
-        kp = params.controller.kp_nm_rad
-        note = f"Kp must exceed **{mgl:.2f} N·m/rad** (m·g·l) before anything can balance."
-        if kp <= mgl:
-            note += f"  \n⚠ **Kp = {kp:.2f} is below m·g·l: this bike cannot balance.**"
-        if self.kp_note is not None:
-            self.kp_note.content = note
-        self.inputs["controller.kp_nm_rad"].hint = (
-            hint_for(self.infos["controller.kp_nm_rad"]) + f" Here m·g·l = {mgl:.2f}.")
+        self._show_kp_bound(params)
         if self.derived is not None:
             d = params.derived()
             self.derived.content = (
@@ -233,6 +270,25 @@ class ParameterControls:
                 f"({d['fall_time_constant_s'] * 1000:.0f} ms); "
                 f"I_w = {d['wheel_spin_inertia_kgm2']:.2e} kg·m²; "
                 f"motor holds at most {d['static_max_lean_deg']:.1f}° of lean.")
+
+    def _show_kp_bound(self, params: LabParams) -> None:
+        """The Kp slider's mark, hint and note give the bound of the controller in force."""
+        bound, label, note = kp_bound(params)
+        kp = params.controller.kp_nm_rad
+        if math.isfinite(bound) and kp <= bound:
+            which = "m·g·l" if label == "m·g·l" else "that"
+            note += f"  \n⚠ **Kp = {kp:.2f} is below {which}: this bike cannot balance.**"
+        if self.kp_note is not None:
+            set_text(self.kp_note, note)
+        handle = self.inputs["controller.kp_nm_rad"]
+        info = self.infos["controller.kp_nm_rad"]
+        marks = kp_marks(params, info.hi)
+        if getattr(self, "_kp_marks_shown", None) != marks:
+            self._kp_marks_shown = marks
+            handle._marks = tuple(GuiSliderMark(value=float(v), label=t) for v, t in marks)
+        hint = hint_for(info) + (" " + note.replace("**", "") if note else "")
+        if handle.hint != hint:
+            handle.hint = hint
 
     def _show_acting(self, flat: dict[str, Any]) -> None:
         """Hide what does not act under the chosen kind; disable what the teacher locked."""
