@@ -322,13 +322,13 @@ def test_the_boot_id_is_counted_in_eeprom(tmp_path):
     assert struct.unpack("<H", path.read_bytes()[:2])[0] == boots[2]
 
 
-def _stored(path, **changes):
+def _stored(path, sens=(256.0,) * 3, bias=(0.0,) * 3, **changes):
     table = robot_fields()
     values = [float(f.choices.index(f.default)) if f.kind == "choice" else float(f.default)
               for f in table]
     for name, v in changes.items():
         values[[f.name for f in table].index(name)] = v
-    Eeprom(path).store(schema_id(table), Image(tuple(values), (256.0,) * 3, (0.0,) * 3))
+    Eeprom(path).store(schema_id(table), Image(tuple(values), tuple(sens), tuple(bias)))
 
 
 @pytest.mark.parametrize("damage", ["range", "crc", "schema", "magic"])
@@ -365,6 +365,19 @@ def test_a_good_eeprom_image_is_used(tmp_path):
     with FakeBot(transport="pty", boot_s=0.05, eeprom_path=path) as bot, RobotClient(bot.url) as c:
         assert c.ready.eeprom == "ok" and c.values[KP].text == "4.5"
         assert not any(e.what == "EEPROM" for e in c.events)
+
+
+def test_a_blank_eeprom_means_the_nominal_accelerometer_calibration(tmp_path):
+    """As the firmware: 256 counts/g and no bias until a six-position calibration is saved;
+    a stored calibration is the one in force after a reset."""
+    path = tmp_path / "eeprom.bin"
+    with FakeBot(transport="pty", boot_s=0.05, eeprom_path=path) as bot, RobotClient(bot.url) as c:
+        assert c.ready.eeprom == "blank"
+        assert c.calibrate("SHOW")[1:7] == ("256", "256", "256", "0", "0", "0")
+    _stored(path, sens=(250.0, 260.0, 255.0), bias=(1.0, -2.0, 3.0))
+    with FakeBot(transport="pty", boot_s=0.05, eeprom_path=path) as bot, RobotClient(bot.url) as c:
+        assert c.ready.eeprom == "ok"
+        assert c.calibrate("SHOW")[1:7] == ("250", "260", "255", "1", "-2", "3")
 
 
 def test_heartbeat_reports_loop_rate_overruns_and_unsaved_changes(bot, client):

@@ -37,9 +37,8 @@ ANSWERS = {"ACK", "NAK", "VAL", "PAR", "END", "READY", "STAT", "RUN"}
 
 # class -> why it differs (robot model or firmware); empty when the two agree everywhere.
 KNOWN: dict[str, str] = {
-    "CAL results": "the gyro bias is each body's own noise; and with a blank EEPROM fakebot "
-                   "keeps a factory accelerometer calibration where the firmware has the "
-                   "nominal 256 counts/g and no bias (fakebot is wrong)",
+    "CAL results": "the gyro bias is each body's own noise (a blank EEPROM gives both the "
+                   "nominal 256 counts/g and no accelerometer bias)",
 }
 
 

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from app.core.params import LabParams, ParamError, apply_patch, unflatten
-from app.core.simbike import boot_calibration, brain_config
+from app.core.simbike import brain_config
 from app.robot import protocol as proto
 from app.robot.fakebot.eeprom import Eeprom, Image
 from app.robot.table import FIRMWARE_RATE_HZ, RobotField, robot_fields, schema_id
@@ -85,10 +85,6 @@ class Robot:
         self.steps = p.steps_per_control
         self.eeprom = Eeprom(eeprom_path)
         self.boot_s = boot_s
-        # The six-position values the maker measured and stored when the robot was built.
-        self.factory = boot_calibration(self.plant, self.body.model_copy(update={
-            "estimator": self.body.estimator.model_copy(update={
-                "accel_calibration": "factory", "gyro_calibration_s": 0.0})}))
         self.reset(silent=False)
 
     # --- values as floats (the EEPROM's and the hash's form) -------------------------------
@@ -133,7 +129,7 @@ class Robot:
         """The microcontroller restarts: RAM values from EEPROM (defaults and a reason if the
         image is bad), the boot counter bumped, the gyro bias measured again."""
         self.values: dict[str, Any] = self._defaults()
-        self.accel = self.factory
+        self.accel = Calibration()  # a blank EEPROM: 256 counts/g and no bias, as the firmware
         image = self._load()
         self.eeprom_state = "ok" if isinstance(image, Image) else image
         if isinstance(image, Image):
