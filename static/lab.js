@@ -40,12 +40,28 @@
     el instanceof HTMLInputElement && el.getAttribute("inputmode") === "decimal" &&
     !!el.closest(".mantine-NumberInput-root");
   const pending = new WeakMap(); // box -> text typed since the last commit
+  const before = new WeakMap(); // box -> its text when that typing began (what its handlers saw)
+  const setText = Object.getOwnPropertyDescriptor(HTMLInputElement.prototype, "value").set;
 
+  // The box's formatter (react-number-format) reads a change against the caret it noted at
+  // the last keydown; after keystrokes it never saw, that note is stale and it misreads the
+  // whole value (0.5 over 1 came out as 1, nothing sent). So a commit replays the change as
+  // one paste over the old text: old text selected, a keydown to note that, then the new text.
   function commit(box) {
     if (!pending.has(box)) return;
+    // What was typed: the box's own text may already be back at the old value (a re-render
+    // on leaving the box writes the value its handlers hold into it).
+    const text = pending.get(box);
     pending.delete(box);
+    const old = before.has(box) ? before.get(box) : text;
+    before.delete(box);
     committing = true;
     try {
+      setText.call(box, old); // bypasses React's value tracker: it still holds the old text
+      box.setSelectionRange(0, old.length);
+      box.dispatchEvent(new KeyboardEvent("keydown", { key: "Unidentified", bubbles: true }));
+      setText.call(box, text);
+      box.setSelectionRange(text.length, text.length);
       // The typed text is in the box; an input event now lets viser read it once, whole.
       box.dispatchEvent(new Event("input", { bubbles: true }));
     } finally {
@@ -53,6 +69,11 @@
     }
   }
 
+  window.addEventListener("beforeinput", (e) => {
+    if (!committing && isNumberBox(e.target) && !pending.has(e.target)) {
+      before.set(e.target, e.target.value);
+    }
+  }, true);
   window.addEventListener("input", (e) => {
     if (committing || !isNumberBox(e.target)) return;
     pending.set(e.target, e.target.value);
@@ -61,7 +82,12 @@
   window.addEventListener("keydown", (e) => {
     if (!isNumberBox(e.target)) return;
     if (e.key === "Enter") commit(e.target);
-    else if (e.key === "Escape") { pending.delete(e.target); e.target.blur(); }
+    else if (e.key === "Escape") { // back to the value shown before typing, nothing applied
+      if (pending.has(e.target) && before.has(e.target)) setText.call(e.target, before.get(e.target));
+      pending.delete(e.target);
+      before.delete(e.target);
+      e.target.blur();
+    }
   }, true);
   // The box's own blur handler would clamp an out-of-range value into range and apply
   // that instead; the server refuses a value out of range as a whole, so skip it.
