@@ -128,7 +128,8 @@ class FakeLink:
     """fakebot's robot behind its line parser, as FakeBot drives it."""
 
     def __init__(self) -> None:
-        self.robot = Robot(LabParams(), seed=0, boot_s=0.0)
+        self.now_s = 0.0  # the emulated board's time: both watchdogs count the same silence
+        self.robot = Robot(LabParams(), seed=0, boot_s=0.0, clock=lambda: self.now_s)
         self.parser = proto.LineParser(ascii_only=True)
 
     def feed(self, data: bytes) -> list[bytes]:
@@ -214,6 +215,7 @@ def test_fakebot_and_the_flashed_binary_answer_alike():
             cal = verb == "CAL"
             while True:
                 bike.hold(1)
+                fake.now_s += 0.001
                 ms += 1
                 data = bike.take_raw()
                 raw += data

@@ -20,6 +20,7 @@ import collections
 import math
 import random
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -68,7 +69,9 @@ class Robot:
     def __init__(
         self, body: LabParams, seed: int = 0, lean_deg: float = 0.0,
         eeprom_path: Path | None = None, boot_s: float = 0.3,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
+        self._clock = clock  # the watchdog's and the uptime's clock (seconds)
         self.body = body.model_copy(update={
             "controller": body.controller.model_copy(update={"rate_hz": FIRMWARE_RATE_HZ})})
         self.table: list[RobotField] = robot_fields()
@@ -137,7 +140,7 @@ class Robot:
         self.boot_id = self.eeprom.bump_boot()
         self.dirty = False
         self.counters = Counters()
-        self.booting_until = time.monotonic() + self.boot_s
+        self.booting_until = self._clock() + self.boot_s
         self.send_ready = not silent
         self.mode = "tune"
         self.cycle = 0
@@ -149,14 +152,14 @@ class Robot:
         self.last_commit: tuple[int, int, list[bytes]] = (-1, -1, [])
         self.answers: collections.deque[tuple[int, int, list[bytes]]] = \
             collections.deque(maxlen=REMEMBERED)
-        self.last_host_s = time.monotonic()
+        self.last_host_s = self._clock()
         self.late_sent = False
         self.wdt_tripped = False
         self.pass_cmd = BridgeCommand()
         self.acc_positions: dict[str, tuple[float, float, float]] = {}
         self.cal_job: dict[str, Any] | None = None
         self.last_tick_s: float | None = None
-        self.window_start_s = time.monotonic()
+        self.window_start_s = self._clock()
         self.window_ticks = 0
         self.loop_hz = 0
         self.late = 0
@@ -217,7 +220,7 @@ class Robot:
 
     @property
     def booting(self) -> bool:
-        return time.monotonic() < self.booting_until
+        return self._clock() < self.booting_until
 
     # --- receiving ------------------------------------------------------------------------
 
@@ -452,14 +455,14 @@ class Robot:
         return [proto.encode("ACK", s, "MODE", self.mode)]
 
     def _host_seen(self) -> None:
-        self.last_host_s = time.monotonic()
+        self.last_host_s = self._clock()
         self.late_sent = False
         self.wdt_tripped = False
 
     def _cmd_hb(self, s: int, a: tuple[str, ...], key: int) -> list[bytes]:
-        self.last_host_s = time.monotonic()  # the watchdog's clock; a C resumes the wheel
+        self.last_host_s = self._clock()  # the watchdog's clock; a C resumes the wheel
         self.late_sent = False
-        up_ms = int((time.monotonic() - self.booting_until + self.boot_s) * 1000)
+        up_ms = int((self._clock() - self.booting_until + self.boot_s) * 1000)
         return [proto.encode("ACK", s, "HB", f"boot={self.boot_id}", f"up={up_ms}",
                              f"mode={self.mode}", f"hash={self.values_hash()}",
                              f"dirty={int(self.dirty)}", f"hz={self.loop_hz}",
@@ -602,7 +605,7 @@ class Robot:
 
     def tick(self) -> list[bytes]:
         """One control period: read, decide, write the pins, run the body; frames to send."""
-        now = time.monotonic()
+        now = self._clock()
         self._loop_timing(now)
         self.cycle += 1
         out = self._cal_step()
