@@ -282,7 +282,13 @@ def test_the_robots_loop_and_its_warnings_reach_the_status(robot_server):
         loop = status(srv)["robot_loop"]
         assert {"hz", "over", "late", "dirty"} <= set(loop)
         # The host stalls: the robot warns, holds, disarms; the runner takes up passthrough.
-        bot.robot.last_host_s -= 10.0
+        # The host's next command would end a one-off stall before the robot's next period
+        # saw it, so the silence is held until the robot has disarmed.
+        deadline = time.monotonic() + 10.0
+        while bot.robot.mode != "stop" and time.monotonic() < deadline:
+            bot.robot.last_host_s = time.monotonic() - 10.0
+            time.sleep(0.0005)
+        assert bot.robot.mode == "stop", "the robot never disarmed in a held silence"
         assert wait_for(lambda: any("over half its watchdog" in e for e in status(srv)["events"]),
                         timeout_s=10)
         assert wait_for(lambda: any("DISARM" in e for e in status(srv)["events"]), timeout_s=10)
