@@ -273,6 +273,7 @@ class SerialRunner:
             if self.link_state == "connected" and client is not None:
                 try:
                     hb = client.heartbeat()
+                    self._refresh_views()  # the panel's line of the robot's loop figures
                     if self.mode == "pass" and hb.get("mode") == "stop":
                         # The robot's staged failsafe disarmed it after a stall of the link
                         # (EVT LATE, WDT, DISARM); the operator still wants passthrough.
@@ -611,6 +612,7 @@ class SerialRunner:
             # the robot's own loop from its last heartbeat: hz, over (periods skipped),
             # late (host silences over half the watchdog), dirty (unsaved values)
             "robot_loop": dict(client.health) if client is not None else {},
+            "loop_text": self.loop_text(),
             "passthrough": self.passthrough_stats(),
             "state": {"t_s": st.t_s, "lean_est_deg": st.lean_est_deg,
                       "wheel_speed_rad_s": st.wheel_speed_rad_s, "pwm_duty": st.pwm_duty,
@@ -626,9 +628,22 @@ class SerialRunner:
             self._log(f"the robot waited {gap} ms for the host: over half its watchdog time")
         elif ev.what in ("WDT", "DISARM", "EEPROM"):
             self._log(f"robot event {ev.what} {' '.join(ev.args)}".rstrip())
+        self._refresh_views()
 
     def _log(self, text: str) -> None:
         self.events.append(f"{time.strftime('%H:%M:%S')} {text}")
+
+    def loop_text(self) -> str:
+        """The robot's own loop from its last heartbeat, and its last warning, in words."""
+        client = self.client
+        health = dict(client.health) if client is not None else {}
+        if not health:
+            return ""
+        text = (f"robot loop {health.get('hz', '?')} Hz, {health.get('over', 0)} periods overrun, "
+                f"{health.get('late', 0)} host silences over half the watchdog"
+                + (", unsaved changes" if health.get("dirty") else ""))
+        warnings = [e for e in self.events if "watchdog" in e or "robot event" in e or "disarmed" in e]
+        return text + (f"; last warning: {warnings[-1]}" if warnings else "")
 
     def watch_status(self, client: Any, update: Callable[[], None]) -> None:
         """Call ``update`` when the link changes, while ``client`` (a viser client) is here."""

@@ -281,6 +281,7 @@ def test_the_robots_loop_and_its_warnings_reach_the_status(robot_server):
         assert wait_for(lambda: status(srv)["robot_loop"].get("hz", 0) > 0, timeout_s=10)
         loop = status(srv)["robot_loop"]
         assert {"hz", "over", "late", "dirty"} <= set(loop)
+        assert "robot loop" in status(srv)["loop_text"]  # the panel's line
         # The host stalls: the robot warns, holds, disarms; the runner takes up passthrough.
         # The host's next command would end a one-off stall before the robot's next period
         # saw it, so the silence is held until the robot has disarmed.
@@ -292,4 +293,5 @@ def test_the_robots_loop_and_its_warnings_reach_the_status(robot_server):
         assert wait_for(lambda: any("over half its watchdog" in e for e in status(srv)["events"]),
                         timeout_s=10)
         assert wait_for(lambda: any("DISARM" in e for e in status(srv)["events"]), timeout_s=10)
+        assert "last warning:" in status(srv)["loop_text"]
         assert wait_for(lambda: bot.robot.mode == "pass", timeout_s=10)

@@ -33,7 +33,8 @@ def add_robot_folder(client: viser.ClientHandle, session: Any, robot: SerialRunn
                          "real robot in the 3D view, plots and panel (operator only).")
 
         def show_status() -> None:
-            status.content = f"**Link:** {robot.status_text()}"
+            loop = robot.loop_text()
+            status.content = f"**Link:** {robot.status_text()}" + (f"  \n{loop}" if loop else "")
 
         show_status()
         robot.watch_status(client, show_status)
