@@ -7,6 +7,10 @@
   any WebSocket whose ``Origin`` is not this server's own scheme and host is refused:
   403, or close 1008 with the reason. Requests with no ``Origin`` are not from a page.
 - **Sockets per client address**, at most ``max_sockets_per_client``: close 1013.
+- **Refusals are slowed per address**: the first few WebSockets refused here in ten seconds
+  are closed at once; after that each refusal waits (half a second more per refusal, at
+  most five seconds) before it is answered, so a script that reconnects in a loop costs the
+  server a few handshakes a second, not hundreds. A waiting refusal costs no CPU.
 - **Body size**: at most ``MAX_BODY_BYTES``; more is 413, read no further.
 - **Headers** on every page: no framing (``X-Frame-Options``, CSP ``frame-ancestors``),
   no MIME sniffing, no referrer to other sites.
@@ -18,8 +22,11 @@ browser's ``onclose`` sees why (1008 policy, 1013 try again later), not a bare 4
 
 from __future__ import annotations
 
+import asyncio
 import ipaddress
 import threading
+import time
+from collections import deque
 from collections.abc import Awaitable, Callable, MutableMapping
 from typing import Any
 from urllib.parse import urlsplit
@@ -82,13 +89,51 @@ def same_origin(origin: str, scheme: str, host_header: str) -> bool:
     return parts.scheme == want and parts.netloc.lower() == host_header.strip().lower()
 
 
-class SocketCounter:
-    """Open WebSockets per client address."""
+REFUSALS_FREE = 4  # refusals per address in REFUSAL_WINDOW_S answered at once
+REFUSAL_WINDOW_S = 10.0
+REFUSAL_STEP_S = 0.5  # each refusal beyond the free ones waits this much longer ...
+REFUSAL_MAX_DELAY_S = 5.0  # ... up to this
+REFUSALS_WAITING_MAX = 2000  # beyond this many waiting refusals (all addresses), answer at once
 
-    def __init__(self, per_address: int) -> None:
+
+class SocketCounter:
+    """Open WebSockets per client address, and the delay before refusing one."""
+
+    def __init__(self, per_address: int, clock: Callable[[], float] = time.monotonic) -> None:
         self.per_address = per_address
         self._open: dict[str, int] = {}
+        self._refused: dict[str, deque[float]] = {}
+        self._waiting = 0
+        self._clock = clock
         self._lock = threading.Lock()
+
+    def refusal_delay(self, address: str) -> float:
+        """Count a refusal for ``address`` and say how long to hold it before answering."""
+        now = self._clock()
+        with self._lock:
+            times = self._refused.setdefault(address, deque())
+            while times and now - times[0] > REFUSAL_WINDOW_S:
+                times.popleft()
+            times.append(now)
+            if len(self._refused) > 4096:  # forget addresses that went quiet
+                for a in [a for a, t in self._refused.items() if now - t[-1] > REFUSAL_WINDOW_S]:
+                    del self._refused[a]
+            extra = len(times) - REFUSALS_FREE
+            if extra <= 0 or self._waiting >= REFUSALS_WAITING_MAX:
+                return 0.0
+            return min(REFUSAL_MAX_DELAY_S, REFUSAL_STEP_S * extra)
+
+    async def hold_refusal(self, address: str) -> None:
+        delay = self.refusal_delay(address)
+        if delay <= 0:
+            return
+        with self._lock:
+            self._waiting += 1
+        try:
+            await asyncio.sleep(delay)
+        finally:
+            with self._lock:
+                self._waiting -= 1
 
     def acquire(self, address: str) -> bool:
         with self._lock:
@@ -165,19 +210,19 @@ class Guard:
 
     async def _socket(self, scope: Scope, receive: Receive, send: Send) -> None:
         host = _header(scope, b"host")
-        if not self.hosts.allowed(host):
-            await refuse_socket(scope, receive, send, CLOSE_POLICY, "this host name is not allowed")
-            return
-        origin = _header(scope, b"origin")
-        if origin is not None and not same_origin(origin, scope.get("scheme", "ws"), host or ""):
-            await refuse_socket(scope, receive, send, CLOSE_POLICY,
-                                "cross-origin WebSocket refused: open the lab from this server")
-            return
         address = (scope.get("client") or ("?", 0))[0]
-        if not self.sockets.acquire(address):
-            await refuse_socket(scope, receive, send, CLOSE_TRY_LATER,
-                                f"too many open sockets from this address "
-                                f"({self.sockets.per_address}); close some tabs")
+        refusal: tuple[int, str] | None = None
+        if not self.hosts.allowed(host):
+            refusal = CLOSE_POLICY, "this host name is not allowed"
+        elif (origin := _header(scope, b"origin")) is not None and not same_origin(
+                origin, scope.get("scheme", "ws"), host or ""):
+            refusal = CLOSE_POLICY, "cross-origin WebSocket refused: open the lab from this server"
+        elif not self.sockets.acquire(address):
+            refusal = CLOSE_TRY_LATER, (f"too many open sockets from this address "
+                                        f"({self.sockets.per_address}); close some tabs")
+        if refusal is not None:
+            await self.sockets.hold_refusal(address)
+            await refuse_socket(scope, receive, send, *refusal)
             return
         try:
             await self.app(scope, receive, send)

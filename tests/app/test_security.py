@@ -22,6 +22,12 @@ from conftest import wait_for
 from labclient import LabProbe, close_of, open_socket, student, teacher
 from websockets.exceptions import ConnectionClosed
 
+from app.web.security import (
+    REFUSAL_MAX_DELAY_S,
+    REFUSAL_WINDOW_S,
+    REFUSALS_FREE,
+    SocketCounter,
+)
 from app.web.settings import Settings, SettingsError
 
 TOKEN = "Vx3-kQ8pL_m2ZtR7wN5cYb4H"
@@ -250,6 +256,37 @@ def test_sockets_are_capped_per_client_address(server_factory):
 
     again = wait_for(reopen, timeout_s=5, what="a socket freed by closing one", every_s=0.3)
     for s in (*socks, again):
+        s.close()
+
+
+def test_refusals_from_one_address_are_slowed_after_the_first_few():
+    clock = [100.0]
+    counter = SocketCounter(1, clock=lambda: clock[0])
+    delays = [counter.refusal_delay("10.0.0.7") for _ in range(16)]
+    assert delays[:REFUSALS_FREE] == [0.0] * REFUSALS_FREE
+    assert delays[REFUSALS_FREE:REFUSALS_FREE + 3] == [0.5, 1.0, 1.5]
+    assert max(delays) == REFUSAL_MAX_DELAY_S
+    assert counter.refusal_delay("10.0.0.8") == 0.0  # another address is not slowed
+    clock[0] += REFUSAL_WINDOW_S + 0.1  # quiet for a window: answered at once again
+    assert counter.refusal_delay("10.0.0.7") == 0.0
+
+
+def test_a_client_reconnecting_in_a_loop_gets_its_refusals_late(server_factory):
+    srv = server_factory(token=TOKEN, max_sockets_per_client=2)
+    socks = [open_socket(srv, "/api/telemetry?hz=1") for _ in range(2)]
+    for s in socks:
+        s.recv(timeout=5)
+    waits = []
+    for _ in range(REFUSALS_FREE + 2):
+        t0 = time.monotonic()
+        code, reason = close_of(open_socket(srv, "/api/telemetry?hz=1"))
+        waits.append(time.monotonic() - t0)
+        assert code == 1013 and "too many" in reason
+    assert max(waits[:REFUSALS_FREE]) < 0.4
+    assert waits[REFUSALS_FREE] >= 0.45 and waits[REFUSALS_FREE + 1] >= 0.95
+    # The sockets it holds still stream meanwhile.
+    assert socks[0].recv(timeout=5)
+    for s in socks:
         s.close()
 
 
