@@ -29,22 +29,79 @@ static const uint8_t PIN_ENC_B = 0;   // read in the interrupt for the direction
 static const uint8_t ADXL345 = 0x53, L3G4200D = 0x69, HMC5883L = 0x1E;
 
 // The host link. The Micro's Serial is its native USB port (the baud rate is ignored).
-// BIKELAB_PIL (firmware/build.sh --pil) moves the protocol to Serial1, the ATmega32U4's
-// USART1 on D0/D1, at 1 Mbaud (UBRR 1 with U2X: exact at 16 MHz), because the AVR
-// emulator that runs this binary models the USART but not the USB controller. Nothing
-// else in the binary changes.
+// BIKELAB_PIL (firmware/build.sh --pil) moves the protocol to the ATmega32U4's USART1 on
+// D0/D1, at 1 Mbaud (UBRR 1 with U2X: exact at 16 MHz), because the AVR emulator that
+// runs this binary models the USART but not the USB controller. Nothing else in the binary
+// changes.
 #ifdef BIKELAB_PIL
-#define HOST Serial1
-static const uint32_t HOST_BAUD = 1000000UL;
+// USART1, interrupt-driven both ways (this driver instead of the Arduino core's Serial1,
+// whose write costs ~90 cycles a byte and blocks once its 64-byte buffer is full). A line
+// is copied into a 128-byte ring in one go, as the Micro's USB driver copies it into its
+// endpoint's memory, and the transmit interrupt sends it a byte at a time (10 µs) while
+// the loop goes on.
+static const uint8_t TX_MASK = 127, RX_MASK = 63;
+static uint8_t tx_ring[TX_MASK + 1], rx_ring[RX_MASK + 1];
+static volatile uint8_t tx_head, tx_tail, rx_head, rx_tail;
+
+ISR(USART1_RX_vect) {
+  uint8_t c = UDR1, h = rx_head, next = (uint8_t)((h + 1) & RX_MASK);
+  if (next != rx_tail) { rx_ring[h] = c; rx_head = next; }  // full: the byte is lost
+}
+
+ISR(USART1_UDRE_vect) {
+  uint8_t t = tx_tail;
+  if (t == tx_head) { UCSR1B &= (uint8_t)~_BV(UDRIE1); return; }
+  UDR1 = tx_ring[t];
+  tx_tail = (uint8_t)((t + 1) & TX_MASK);
+}
+
+static void host_begin() {
+  UCSR1A = _BV(U2X1);
+  UBRR1 = 1;                                    // 16 MHz / (8 · (1 + 1)) = 1 Mbaud
+  UCSR1C = _BV(UCSZ11) | _BV(UCSZ10);           // 8N1
+  UCSR1B = _BV(RXEN1) | _BV(TXEN1) | _BV(RXCIE1);
+}
+
+static void tx_publish(uint8_t head) {  // the bytes up to head are the interrupt's to send
+  uint8_t sreg = SREG;
+  cli();
+  tx_head = head;
+  UCSR1B |= _BV(UDRIE1);
+  SREG = sreg;
+}
+
+__attribute__((noinline)) static void host_write(const char* data, uint8_t n) {
+  uint8_t h = tx_head;
+  while (n--) {
+    uint8_t next = (uint8_t)((h + 1) & TX_MASK);
+    if (next == tx_tail) {  // full (a long answer such as LIST): wait for room
+      tx_publish(h);
+      while (next == tx_tail) {}
+    }
+    tx_ring[h] = (uint8_t)*data++;
+    h = next;
+  }
+  tx_publish(h);
+}
+
+__attribute__((noinline)) static bool host_available() { return rx_head != rx_tail; }
+
+__attribute__((noinline)) static uint8_t host_read() {
+  uint8_t t = rx_tail, c = rx_ring[t];
+  rx_tail = (uint8_t)((t + 1) & RX_MASK);
+  return c;
+}
 #else
-#define HOST Serial
-static const uint32_t HOST_BAUD = 115200UL;
+static void host_begin() { Serial.begin(115200UL); }
+static void host_write(const char* data, uint8_t n) { Serial.write((const uint8_t*)data, n); }
+static bool host_available() { return Serial.available() > 0; }
+static uint8_t host_read() { return (uint8_t)Serial.read(); }
 #endif
 static const uint32_t PERIOD_US = 1000000UL / BIKELAB_RATE_HZ;
 
 class BoardIo : public Io {
  public:
-  void write(const char* data, uint8_t n) override { HOST.write((const uint8_t*)data, n); }
+  void write(const char* data, uint8_t n) override { host_write(data, n); }
   void eeprom_read(uint16_t addr, void* dst, uint16_t n) override {
     eeprom_read_block(dst, (const void*)addr, n);
   }
@@ -58,9 +115,12 @@ static Robot robot(&io);
 static BridgeCommand pins_now = {0, 0, 0};
 static volatile int32_t encoder_count = 0;
 
-static void on_encoder() {
+// INT6 (D7, the encoder's A) on either edge. The pins are read from their ports (A: PE6,
+// B: PD2) and the vector is the sketch's own: attachInterrupt's dispatch and digitalRead
+// cost ~200 cycles an edge and ~430 B of flash for the five vectors it fills.
+ISR(INT6_vect) {
   // Quadrature, counting the A edges: B tells the direction.
-  bool a = digitalRead(PIN_ENC_A), b = digitalRead(PIN_ENC_B);
+  bool a = (PINE & _BV(PE6)) != 0, b = (PIND & _BV(PD2)) != 0;
   encoder_count += (a == b) ? 1 : -1;
 }
 
@@ -130,8 +190,10 @@ void setup() {
   digitalWrite(PIN_EN_B, LOW);  // drive motor: free-run
   pinMode(PIN_ENC_A, INPUT_PULLUP);
   pinMode(PIN_ENC_B, INPUT_PULLUP);
-  attachInterrupt(digitalPinToInterrupt(PIN_ENC_A), on_encoder, CHANGE);
-  HOST.begin(HOST_BAUD);
+  EICRB = (uint8_t)((EICRB & ~(_BV(ISC61) | _BV(ISC60))) | _BV(ISC60));  // INT6 on any change
+  EIFR = _BV(INTF6);
+  EIMSK |= _BV(INT6);
+  host_begin();
   imu_begin();
   robot.begin();
 
@@ -153,7 +215,7 @@ void setup() {
 void loop() {
   static uint32_t next = micros();
   static RawSample s = {};
-  while (HOST.available() > 0) robot.feed((uint8_t)HOST.read(), millis());
+  while (host_available()) robot.feed(host_read(), millis());
   if ((int32_t)(micros() - next) < 0) return;
   next += PERIOD_US;
   if ((int32_t)(micros() - next) > (int32_t)PERIOD_US) next = micros() + PERIOD_US;  // overrun: skip ahead

@@ -1,15 +1,24 @@
 #include "wire.h"
 
 #include <math.h>
+#ifdef __AVR__
+#include <util/crc16.h>
+#endif
 
 namespace bikelab {
 
 // A byte at a time, without a table (the polynomial's structure: x ^= x >> 4, then three
-// shifted copies), a fifth of the bitwise loop's cycles on the AVR; the same CRC.
+// shifted copies); on the AVR, avr-libc's hand-written assembly of the same steps
+// (_crc_xmodem_update: this polynomial, unreflected; the 0xFFFF start is the caller's),
+// about 20 cycles a byte.
 uint16_t crc16_update(uint16_t crc, uint8_t byte) {
+#ifdef __AVR__
+  return _crc_xmodem_update(crc, byte);
+#else
   uint8_t x = (uint8_t)((crc >> 8) ^ byte);
   x ^= (uint8_t)(x >> 4);
   return (uint16_t)((crc << 8) ^ ((uint16_t)x << 12) ^ ((uint16_t)x << 5) ^ x);
+#endif
 }
 
 uint16_t crc16(const char* data, size_t n) {

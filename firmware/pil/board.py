@@ -88,12 +88,11 @@ def sized_symbols(elf: Path) -> dict[str, tuple[int, int]]:
     return table
 
 
-# The USART's driver in the Arduino core: what the PIL build runs where the Micro's runs the
-# USB CDC driver (Serial_). Its cycles are reported apart.
-LINK_DRIVER = ("HardwareSerial::write(unsigned char)", "Print::write(unsigned char const*, unsigned int)",
-               "HardwareSerial::_tx_udr_empty_irq()", "HardwareSerial::available()",
-               "HardwareSerial::read()", "HardwareSerial::availableForWrite()",
-               "__vector_25", "__vector_26", "__vector_27")
+# The USART1 driver of the PIL build (firmware/bikelab/bikelab.ino under BIKELAB_PIL): what
+# the PIL binary runs where the Micro's runs the USB CDC driver (Serial_). Its cycles are
+# reported apart. __vector_25 and __vector_26 are USART1's receive and transmit interrupts.
+LINK_DRIVER = ("host_write(char const*, unsigned char)", "host_available()", "host_read()",
+               "__vector_25", "__vector_26")
 
 
 def data_symbols(elf: Path) -> dict[str, int]:
@@ -217,8 +216,8 @@ class Board:
         self._buf = ctypes.create_string_buffer(65536)
         sym = symbols(self.elf)
         try:
-            self.marks = (sym["read_sample(bikelab::RawSample&)"], sym["HardwareSerial::available()"],
-                          sym["HardwareSerial::read()"], sym["micros"])
+            self.marks = (sym["read_sample(bikelab::RawSample&)"], sym["host_available()"],
+                          sym["host_read()"], sym["micros"])
         except KeyError as exc:
             raise PilError(f"{elf} lacks the symbol {exc} the cycle count needs") from None
         self._c.pil_marks(self._p, *self.marks)
