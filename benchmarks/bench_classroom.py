@@ -37,6 +37,8 @@ import zstandard
 from viser import _messages
 
 TOKEN = "classroom-benchmark-token"
+KP_LABEL = "Lean gain Kp"
+HERE = os.path.dirname(os.path.abspath(__file__))
 
 
 def free_port() -> int:
@@ -46,9 +48,14 @@ def free_port() -> int:
 
 
 class Student:
-    def __init__(self, base: str, index: int) -> None:
+    def __init__(self, base: str, index: int, probe_slider: bool = False) -> None:
         self.base = base
         self.index = index
+        self.secret = ""
+        self.probe_slider = probe_slider  # this student times slider -> pose message
+        self.kp_uuid = ""
+        self.slider_sent: float | None = None
+        self.slider_ms: list[float] = []
         self.http = httpx.AsyncClient(base_url=base, timeout=10)
         self.pose_updates = 0
         self.frames = 0
@@ -65,10 +72,11 @@ class Student:
 
     async def scene(self, stop: asyncio.Event) -> None:
         url = self.base.replace("http", "ws") + "/lab"
-        cookie = f"bikelab_seat={self.secret}"
+        headers = {"Cookie": f"bikelab_seat={self.secret}"} if self.secret else {}
         async with websockets.connect(url, subprotocols=[f"viser-v{viser.__version__}"],
-                                      additional_headers={"Cookie": cookie},
-                                      max_size=None) as ws:
+                                      additional_headers=headers, max_size=None) as ws:
+            if self.probe_slider:
+                asyncio.get_running_loop().create_task(self.move_slider(ws, stop))
             camera = _messages.ViewerCameraMessage(
                 wxyz=(1.0, 0.0, 0.0, 0.0), position=(-0.5, 0.0, 0.1), fov=1.0, near=0.01,
                 far=100.0, image_height=720, image_width=1280, look_at=(0.0, 0.0, 0.08),
@@ -89,7 +97,32 @@ class Student:
                        and str(m.get("name", "")).startswith("/bike")
                        for m in batch):
                     self.pose_updates += 1
+                    if self.slider_sent is not None:
+                        self.slider_ms.append(1000 * (time.perf_counter() - self.slider_sent))
+                        self.slider_sent = None
+                if self.probe_slider and not self.kp_uuid:
+                    for m in batch:
+                        if (m.get("type") == "GuiSliderMessage" and str(
+                                m.get("props", {}).get("label", "")).startswith(KP_LABEL)):
+                            self.kp_uuid = m["uuid"]
 
+    async def move_slider(self, ws, stop: asyncio.Event) -> None:
+        """Move the Kp slider every 0.5-1 s, as a learner's browser sends it; the next
+        frame with a pose of the bike closes the timing (client side, so it includes the
+        relay and loopback: an upper bound on the server's GUI event -> pose message)."""
+        rng = random.Random(1000 + self.index)
+        while not stop.is_set():
+            await asyncio.sleep(rng.uniform(0.5, 1.0))
+            if not self.kp_uuid or self.slider_sent is not None:
+                self.slider_sent = None
+                continue
+            msg = _messages.GuiUpdateMessage(self.kp_uuid,
+                                             {"value": round(rng.uniform(2.5, 3.5), 2)})
+            self.slider_sent = time.perf_counter()
+            try:
+                await ws.send(msgspec.msgpack.encode(msg.as_serializable_dict()))
+            except websockets.ConnectionClosed:
+                return
     async def api(self, stop: asyncio.Event) -> None:
         rng = random.Random(self.index)
         while not stop.is_set():
@@ -107,6 +140,94 @@ class Student:
                 self.errors_5xx += 1
 
 
+def process_cpu(procs: dict[str, psutil.Process]) -> dict[str, float]:
+    """CPU of each process since the last call, % of one core (0 for one that is gone)."""
+    out = {}
+    for name, p in procs.items():
+        try:
+            out[name] = p.cpu_percent()
+        except psutil.Error:
+            out[name] = 0.0
+    return out
+
+
+def named_processes(server: psutil.Process) -> dict[str, psutil.Process]:
+    """The server and its children (the bikes' worker, the display process), by role."""
+    procs = {"server": server}
+    for child in server.children():
+        try:
+            cmd = " ".join(child.cmdline())
+        except psutil.Error:
+            continue
+        role = "display" if "display" in cmd else "worker" if "worker" in cmd else "child"
+        procs[f"{role}_{child.pid}" if role in procs else role] = child
+    return procs
+
+
+async def wait_healthy(base: str, path: str, server: subprocess.Popen) -> None:
+    async with httpx.AsyncClient(base_url=base, timeout=5) as c:
+        for _ in range(600):
+            if server.poll() is not None:
+                raise SystemExit(f"server exited: {server.stderr.read().decode()[-2000:]}")
+            try:
+                if (await c.get(path)).status_code == 200:
+                    return
+            except httpx.HTTPError:
+                pass
+            await asyncio.sleep(0.1)
+    raise SystemExit(f"server at {base} did not come up")
+
+
+def stop_server(server: subprocess.Popen) -> None:
+    server.send_signal(signal.SIGINT)
+    try:
+        server.wait(15)
+    except subprocess.TimeoutExpired:
+        server.kill()
+
+
+async def run_baseline(args) -> dict:
+    """The same students' 3D views on a bare viser server through the same relay."""
+    port = free_port()
+    server = subprocess.Popen([sys.executable, os.path.join(HERE, "bare_viser.py"),
+                               "--port", str(port)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    base = f"http://127.0.0.1:{port}"
+    proc = psutil.Process(server.pid)
+    try:
+        await wait_healthy(base, "/health", server)
+        students = [Student(base, i) for i in range(args.students)]
+        stop = asyncio.Event()
+        tasks = [asyncio.create_task(s.scene(stop)) for s in students]
+        await asyncio.sleep(5.0)
+        for s in students:
+            s.pose_updates = 0
+        procs = {"server": proc}
+        process_cpu(procs)
+        cpu, scene_hz = [], []
+        t0 = time.monotonic()
+        async with httpx.AsyncClient(base_url=base, timeout=5) as c:
+            while time.monotonic() - t0 < args.baseline_seconds:
+                await asyncio.sleep(min(10.0, args.baseline_seconds / 4))
+                cpu.append(process_cpu(procs)["server"])
+                scene_hz.append((await c.get("/health")).json()["scene"]["achieved_hz"])
+        wall = time.monotonic() - t0
+        stop.set()
+        await asyncio.gather(*tasks, return_exceptions=True)
+    finally:
+        stop_server(server)
+    rates = [s.pose_updates / wall for s in students]
+    return {
+        "wall_s": wall,
+        "server_scene_updates_hz_min": min(scene_hz),
+        "server_scene_updates_hz_median": statistics.median(scene_hz),
+        "client_pose_updates_hz_min": min(rates),
+        "client_pose_updates_hz_median": statistics.median(rates),
+        "cpu_percent_of_one_core_median": statistics.median(cpu),
+        "load_average": os.getloadavg(),
+    }
+
+
 async def run(args) -> dict:
     port = free_port()
     env = dict(os.environ, BIKELAB_TOKEN=TOKEN, BIKELAB_MODE="per_student",
@@ -121,16 +242,10 @@ async def run(args) -> dict:
     base = f"http://127.0.0.1:{port}"
     proc = psutil.Process(server.pid)
     try:
+        await wait_healthy(base, "/api/health", server)
         async with httpx.AsyncClient(base_url=base, timeout=5) as c:
-            for _ in range(300):
-                try:
-                    if (await c.get("/api/health")).status_code == 200:
-                        break
-                except httpx.HTTPError:
-                    pass
-                await asyncio.sleep(0.1)
             teacher = {"Authorization": f"Bearer {TOKEN}"}
-            students = [Student(base, i) for i in range(args.students)]
+            students = [Student(base, i, probe_slider=(i == 0)) for i in range(args.students)]
             for s in students:
                 await s.open()
             stop = asyncio.Event()
@@ -139,25 +254,23 @@ async def run(args) -> dict:
             await asyncio.sleep(5.0)  # everyone connected and warm
             for s in students:
                 s.pose_updates = 0
+                s.slider_ms.clear()
                 s.session_id = (await s.http.get("/api/me")).json()["session_id"] or ""
             await c.post("/api/teacher/reset-all", headers=teacher, json={"lean_deg": 0})
-            proc.cpu_percent()
-            workers = proc.children()  # the bikes' own process, if they run in one
-            for w in workers:
-                w.cpu_percent()
-            worker_cpu = []
+            procs = named_processes(proc)
+            process_cpu(procs)
+            cpu: dict[str, list[float]] = {name: [] for name in procs}
             t0 = time.monotonic()
             first = {r["session_id"]: r["t_s"]
                      for r in (await c.get("/api/teacher/sessions", headers=teacher)).json()}
-            rss = [proc.memory_info().rss]
-            cpu = []
+            rss = [sum(p.memory_info().rss for p in procs.values())]  # server and children
             scene_hz = []
             while time.monotonic() - t0 < args.seconds:
                 await asyncio.sleep(min(10.0, args.seconds / 6))
-                rss.append(proc.memory_info().rss)
-                cpu.append(proc.cpu_percent())
+                rss.append(sum(p.memory_info().rss for p in procs.values() if p.is_running()))
+                for name, v in process_cpu(procs).items():
+                    cpu[name].append(v)
                 scene_hz.append((await c.get("/api/health")).json()["scene"]["achieved_hz"])
-                worker_cpu.append(sum(w.cpu_percent() for w in workers))
             wall = time.monotonic() - t0
             rows = (await c.get("/api/teacher/sessions", headers=teacher)).json()
             last = {r["session_id"]: r["t_s"] for r in rows}
@@ -168,15 +281,12 @@ async def run(args) -> dict:
             for s in students:
                 await s.http.aclose()
     finally:
-        server.send_signal(signal.SIGINT)
-        try:
-            server.wait(15)
-        except subprocess.TimeoutExpired:
-            server.kill()
+        stop_server(server)
     rtf = {sid: (last[sid] - first[sid]) / wall for sid in first if sid in last}
     student_ids = {s.session_id for s in students}
     rates = [s.pose_updates / wall for s in students]
-    return {
+    slider = sorted(students[0].slider_ms)
+    out = {
         "students": args.students,
         "bikes": len(last),
         "student_bikes": len(student_ids & set(rtf)),
@@ -187,32 +297,56 @@ async def run(args) -> dict:
         "server_scene_updates_hz_median": statistics.median(scene_hz) if scene_hz else float("nan"),
         "client_pose_updates_hz_min": min(rates),
         "client_pose_updates_hz_median": statistics.median(rates),
+        "slider_to_pose_ms_median": statistics.median(slider) if slider else float("nan"),
+        "slider_to_pose_ms_p95": slider[int(0.95 * (len(slider) - 1))] if slider else float("nan"),
+        "slider_changes_timed": len(slider),
         "bikes_fallen_at_end": fallen,
         "requests": sum(s.requests for s in students),
         "errors_5xx": sum(s.errors_5xx for s in students),
-        "cpu_percent_of_one_core_median": statistics.median(cpu) if cpu else float("nan"),
-        "worker_cpu_percent_median": statistics.median(worker_cpu) if workers else 0.0,
         "rss_mb_start": rss[0] / 2**20,
         "rss_mb_mid": rss[len(rss) // 2] / 2**20,
         "rss_mb_end": rss[-1] / 2**20,
         "loop": health["loop"],
+        "scene": health["scene"],
         "load_average": os.getloadavg(),
     }
+    for name, values in cpu.items():
+        out[f"cpu_{name}_percent_median"] = statistics.median(values) if values else 0.0
+    return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--students", type=int, default=30)
     ap.add_argument("--seconds", type=float, default=600.0)
+    ap.add_argument("--baseline-seconds", type=float, default=None,
+                    help="length of the bare-viser baseline run first (default: min(seconds, 60))")
+    ap.add_argument("--no-baseline", action="store_true", help="skip the bare-viser baseline")
     ap.add_argument("--sim-process", action=argparse.BooleanOptionalAction, default=None,
                     help="run the bikes in a process of their own (BIKELAB_SIM_PROCESS)")
     args = ap.parse_args()
-    if not 1 <= args.students <= 60 or not 5 <= args.seconds <= 1800:
+    if args.baseline_seconds is None:
+        args.baseline_seconds = min(args.seconds, 60.0)
+    if not 1 <= args.students <= 60 or not 5 <= args.seconds <= 1800 or not (
+            5 <= args.baseline_seconds <= 1800):
         sys.exit("students must be 1..60 and seconds 5..1800")
+    base = None if args.no_baseline else asyncio.run(run_baseline(args))
     r = asyncio.run(run(args))
-    for k, v in r.items():
-        print(f"{k:34s} {v:.3f}" if isinstance(v, float) else f"{k:34s} {v}")
-    print("targets: slowest real-time factor >= 0.99, scene >= 20 Hz, no 5xx, memory flat")
+
+    def show(d: dict, prefix: str = "") -> None:
+        for k, v in d.items():
+            k = prefix + k
+            print(f"{k:40s} {v:.3f}" if isinstance(v, float) else f"{k:40s} {v}")
+
+    show(r)
+    if base is not None:
+        show(base, "baseline_")
+        for k in ("server_scene_updates_hz_min", "server_scene_updates_hz_median",
+                  "client_pose_updates_hz_min", "client_pose_updates_hz_median"):
+            ratio = r[k] / base[k] if base[k] else float("nan")
+            print(f"{'ratio_' + k:40s} {ratio:.3f}")
+    print("targets: slowest real-time factor >= 0.99, every client >= 20 Hz (60 students: 10),"
+          " no 5xx, memory flat, lab/baseline >= 0.80, slider->pose p95 <= 20 ms")
 
 
 if __name__ == "__main__":

@@ -5,10 +5,14 @@ and a ``Panel`` in ``client.gui``, bound to the session ``session_for_client`` p
 it (today the one main session; in a classroom, each learner's own).
 
 One display thread serves every client at about 30 Hz. It reads one ``state()``
-snapshot per session a tick (a short hold of the session's lock), poses the scene inside
-``client.atomic()``, and every third tick refreshes the plots and readouts. Sending is
-queueing: viser's buffers coalesce stale poses, so a stalled browser only misses frames
-and never slows a bike.
+snapshot per session a pass (a short hold of the session's lock) and sends each view one
+batch a pass: the scene's changes and, when it is that view's turn, its plots and
+readouts, all inside one ``client.atomic()`` (one WebSocket frame, one wake-up of
+viser's loop). Panels take turns (a few per pass, each at 5 to 10 Hz), so no pass is
+much longer than another. A change to a session (a slider moved, a push, a reset) wakes
+the thread at once to pose that session's views, so a learner sees the effect without
+waiting for the next pass. Sending is queueing: viser's buffers coalesce stale poses, so
+a stalled browser only misses frames and never slows a bike.
 """
 
 from __future__ import annotations
@@ -68,6 +72,10 @@ class Lab3D:
         self._views: dict[int, ClientView] = {}
         self._lock = threading.Lock()
         self._stop = threading.Event()
+        self._wake = threading.Event()  # a session changed: pose its views now
+        self._dirty: set[str] = set()  # the sessions that changed since the last pass
+        self._changed_at: dict[str, float] = {}  # when each first changed (perf_counter)
+        self._kick_ms: collections.deque[float] = collections.deque(maxlen=200)
         self._thread: threading.Thread | None = None
         self._started = False
         # Keyed by session id: a client may be handed a per-client view of a session.
@@ -93,6 +101,7 @@ class Lab3D:
 
     def stop(self, timeout: float = 5.0) -> None:
         self._stop.set()
+        self._wake.set()
         with self._lock:
             watched = list(self._watched.values())
             self._watched.clear()
@@ -131,7 +140,12 @@ class Lab3D:
                 session.listeners.append(self._session_changed)
 
     def _session_changed(self, session: Session) -> None:
-        """A session listener: note a push the moment it is made (it lasts ~5 ms)."""
+        """A session listener: wake the display for it, and note a push the moment it is
+        made (it lasts ~5 ms)."""
+        with self._lock:
+            self._dirty.add(session.id)
+            self._changed_at.setdefault(session.id, time.perf_counter())
+        self._wake.set()
         st = session.state()
         force = st.push_force_n
         if force != 0.0 and force == force:  # NaN: a runner that cannot push
@@ -167,10 +181,43 @@ class Lab3D:
         tick = 0
         while not self._stop.is_set():
             pacer.period_s = self.period_s  # read each tick: the server lowers it under load
+            delay = pacer.delay()
+            if delay > 0.0 and self._wake.wait(delay):
+                self._wake.clear()
+                if not self._stop.is_set():
+                    self._kick()  # a session changed: its views now, the pass on time
+                continue
+            pacer.arrived()
             self._tick(tick)
             self._tick_times.append(clock())
             tick += 1
-            pacer.wait()
+
+    def _kick(self) -> None:
+        """Pose at once the views of the sessions that changed (scene only)."""
+        with self._lock:
+            dirty, self._dirty = self._dirty, set()
+            changed_at, self._changed_at = self._changed_at, {}
+        if not dirty:
+            return
+        states: dict[str, SessionState] = {}
+        for view in self.views:
+            key = view.session.id
+            if key not in dirty:
+                continue
+            try:
+                st = states.get(key)
+                if st is None:
+                    st = states[key] = view.session.state()
+                params = view.session.params
+                with view.client.atomic():
+                    view.scene.update(st, params.bike, params.motor.max_torque_nm,
+                                      last_push=self._pushes.get(key), force_pose=True)
+            except Exception:  # the next pass retries, and counts failures
+                continue
+        now = time.perf_counter()
+        for key in states:
+            if key in changed_at:
+                self._kick_ms.append(1000.0 * (now - changed_at[key]))
 
     @property
     def rate_hz(self) -> float:
@@ -185,8 +232,13 @@ class Lab3D:
         return (len(times) - 1) / (times[-1] - times[0])
 
     def scene_stats(self) -> dict[str, float]:
+        """Views, the rate asked for and achieved, and how long a session's change took
+        to be posed in its views (ms, median and p95 of the last 200)."""
+        kicks = sorted(self._kick_ms)
         return {"views": float(len(self.views)), "target_hz": self.rate_hz,
-                "achieved_hz": self.achieved_hz()}
+                "achieved_hz": self.achieved_hz(),
+                "change_to_pose_ms_median": kicks[len(kicks) // 2] if kicks else 0.0,
+                "change_to_pose_ms_p95": kicks[int(0.95 * (len(kicks) - 1))] if kicks else 0.0}
 
     def set_rate_hz(self, hz: float) -> None:
         """Change the scene's update rate (the server lowers it before a bike falls behind)."""
@@ -203,26 +255,30 @@ class Lab3D:
     def _tick(self, tick: int) -> None:
         states: dict[str, SessionState] = {}
         views = self.views
-        # Plots and readouts at 10 Hz; with a classroom connected, at 5 Hz.
+        with self._lock:
+            self._dirty.clear()  # this pass poses every view
+            self._changed_at = {}
+        # Plots and readouts at 10 Hz; with a classroom connected, at 5 Hz. Views take
+        # turns (view k on the passes where (tick + k) % panel_every == 0).
         panel_every = PANEL_EVERY if len(views) <= 8 else 2 * PANEL_EVERY
         if tick % panel_every == 0:
             try:
                 self._loop_text = self._loop_line()
             except Exception:
                 self._loop_text = ""
-        for view in views:
+        for k, view in enumerate(views):
             try:
                 key = view.session.id
                 st = states.get(key)
                 if st is None:
                     st = states[key] = view.session.state()
                 params = view.session.params
-                with view.client.atomic():
+                with view.client.atomic():  # one batch (one frame) per view per pass
                     view.scene.update(st, params.bike, params.motor.max_torque_nm,
                                       last_push=self._pushes.get(key))
-                if tick % panel_every == 0:
-                    view.panel.refresh(st, loop_text=self._loop_text,
-                                       push_times=tuple(self._push_times.get(key, ())))
+                    if (tick + k) % panel_every == 0:
+                        view.panel.refresh(st, loop_text=self._loop_text,
+                                           push_times=tuple(self._push_times.get(key, ())))
                 view.failures = 0
             except Exception:  # one broken view must not freeze the others
                 view.failures += 1

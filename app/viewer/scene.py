@@ -13,6 +13,7 @@ frame beside the brain's estimate, and a status label. A fallen bike turns red.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 
@@ -45,6 +46,12 @@ PUSH_LINGER_S = 0.6
 UP_ARROW_M = 0.16
 UP_ARROW_X_M = 0.095  # the up arrows stand just in front of the bike
 DISC_X_M = -0.03  # the reaction-wheel disc sits at the rear, facing the camera
+# Smallest change of a pose that is sent: far below a pixel, above float noise, so a
+# balancing bike (always moving a little) is posed every pass and a bike lying still
+# after a fall sends nothing.
+LEAN_STEP_DEG = 0.001
+WHEEL_STEP_RAD = 0.0005
+TORQUE_STEPS = 40  # the torque arc is drawn at 1/40ths of the motor's largest torque
 
 
 def quat_x(angle_rad: float) -> tuple[float, float, float, float]:
@@ -59,6 +66,20 @@ def lean_quat(lean_deg: float) -> tuple[float, float, float, float]:
 
 QUAT_AXIS_X = (math.cos(math.pi / 4), 0.0, math.sin(math.pi / 4), 0.0)  # z axis onto x
 QUAT_AXIS_Y = (math.cos(math.pi / 4), -math.sin(math.pi / 4), 0.0, 0.0)  # z axis onto y
+
+
+@functools.lru_cache(maxsize=4 * TORQUE_STEPS + 8)
+def torque_arc(radius: float, span_rad: float) -> tuple[np.ndarray, np.ndarray]:
+    """The torque arc's segments and its arrow head, for a quantised span (cached: the
+    span takes one of a few dozen values, and numpy's arrays cost more than the send)."""
+    pts = _arc(radius, span_rad)
+    segments = np.stack([pts[:-1], pts[1:]], axis=1)
+    tail = pts[-1] + (pts[-1] - pts[-3]) * 0.2
+    head = pts[-1] + (pts[-1] - pts[-3]) / np.linalg.norm(pts[-1] - pts[-3]) * 0.014
+    segments.flags.writeable = False
+    arrow = np.array([[tail, head]])
+    arrow.flags.writeable = False
+    return segments, arrow
 
 
 def _arc(radius: float, span_rad: float, n: int = 24) -> np.ndarray:
@@ -177,11 +198,14 @@ class BikeScene:
 
     # ---- motion -----------------------------------------------------------------------
     def update(self, st: SessionState, bike: BikeParams, max_torque_nm: float,
-               now: float | None = None, last_push: tuple[float, float] | None = None) -> None:
+               now: float | None = None, last_push: tuple[float, float] | None = None,
+               force_pose: bool = False) -> None:
         """Pose everything from one snapshot (call inside the client's ``atomic()``).
 
-        ``last_push`` is (force N, monotonic time) of the latest push seen: a push lasts
-        a few milliseconds, far less than a frame, so the snapshot alone would miss it.
+        Only what changed is sent. ``last_push`` is (force N, monotonic time) of the latest
+        push seen: a push lasts a few milliseconds, far less than a frame, so the snapshot
+        alone would miss it. ``force_pose`` sends the frame's pose even if unchanged (the
+        answer to a learner's change, so its effect is seen at once).
         """
         if bike != self.bike:
             self.build(bike)
@@ -190,13 +214,15 @@ class BikeScene:
                 last_push[1] + PUSH_LINGER_S > self._push_until):
             self._push_force = last_push[0]
             self._push_until = last_push[1] + PUSH_LINGER_S
-        # Send a pose only when it moved visibly: every message costs every client.
-        if self._moved("lean", st.lean_deg, 0.02):
+        # Send a pose only when it moved: a bike lying still costs nothing.
+        if force_pose:
+            self._last.pop("lean", None)
+        if self._moved("lean", st.lean_deg, LEAN_STEP_DEG):
             self.frame.wxyz = lean_quat(st.lean_deg)
             self.true_up.wxyz = lean_quat(st.lean_deg)
-        if self._moved("wheel", st.wheel_angle_rad, 0.003):
+        if self._moved("wheel", st.wheel_angle_rad, WHEEL_STEP_RAD):
             self.wheel.wxyz = quat_x(-st.wheel_angle_rad)
-        if self._moved("est", st.lean_est_deg, 0.02):
+        if self._moved("est", st.lean_est_deg, LEAN_STEP_DEG):
             self.est_up.wxyz = lean_quat(st.lean_est_deg)
         self._update_push(st, bike, now)
         self._update_torque(-st.motor_torque_nm, max_torque_nm)
@@ -253,14 +279,13 @@ class BikeScene:
         visible = frac > 0.02
         if visible:
             # Quantise so a steady torque sends nothing new.
-            span = math.copysign(round(frac * 40) / 40 * 1.5 * math.pi, frame_torque_nm)
+            span = math.copysign(round(frac * TORQUE_STEPS) / TORQUE_STEPS * 1.5 * math.pi,
+                                 frame_torque_nm)
             if self._last.get("torque_span") != span:
                 self._last["torque_span"] = span
-                pts = _arc(self.bike.wheel_radius_m + 0.012, span)
-                self.torque_arc.points = np.stack([pts[:-1], pts[1:]], axis=1)
-                tail = pts[-1] + (pts[-1] - pts[-3]) * 0.2
-                head = pts[-1] + (pts[-1] - pts[-3]) / np.linalg.norm(pts[-1] - pts[-3]) * 0.014
-                self.torque_head.points = np.array([[tail, head]])
+                segments, arrow = torque_arc(self.bike.wheel_radius_m + 0.012, span)
+                self.torque_arc.points = segments
+                self.torque_head.points = arrow
         self._set_once("torque_visible", visible, self._show_torque)
 
     def _show_torque(self, visible: bool) -> None:

@@ -25,6 +25,7 @@ from app.runtime.loop import RealTimeLoop
 from app.runtime.registry import SessionRegistry
 from app.runtime.session import Session
 from app.runtime.worker import SimHost
+from app.viewer.governor import CpuIdle, next_rate
 from app.viewer.lab3d import Lab3D
 from app.viewer.panel.robot import add_robot_folder
 from app.web import viser_link
@@ -122,9 +123,10 @@ class Lab:
         """Once a second: keep the bikes in real time first, reap idle bikes now and then."""
         last_reap = time.monotonic()
         last_overruns = self.loop.overruns
+        cpu_idle = CpuIdle()
         while not self._reaper_stop.wait(1.0):
             overruns = self.loop.overruns
-            self.govern(overruns - last_overruns, self.loop.stats().busy_fraction)
+            self.govern(overruns - last_overruns, self.loop.stats().busy_fraction, cpu_idle())
             last_overruns = overruns
             try:
                 self.classroom.observe()
@@ -134,24 +136,20 @@ class Lab:
                 self.registry.reap()
                 last_reap = time.monotonic()
 
-    def govern(self, new_overruns: int, busy_fraction: float) -> None:
+    def govern(self, new_overruns: int, busy_fraction: float,
+               cpu_idle: float | None = None) -> None:
         """Under overload, slow the 3D scenes before any bike falls behind real time.
 
-        A loop busy most of its period, or busy and overrunning, cuts the scene rate by a
-        quarter (down to 5 Hz); a calm second gives back 2 Hz up to the full rate.
-        Overruns with an idle loop come from outside this process (another program took
-        the CPU): slowing the scenes would not help them, so the rate is left alone.
+        The rules are ``app.viewer.governor``'s: with the bikes in this process, a loop
+        busy most of its period (or busy and overrunning) slows the scenes; with the bikes
+        in a process of their own, only a loop losing time on a machine short of CPU
+        (``cpu_idle``: the idle fraction over the last second) does.
         """
         if self.lab3d is None:
             return
-        rate = self.lab3d.rate_hz
-        # Bikes in a process of their own do not share this process's interpreter lock:
-        # only a loop short of CPU for most of its period calls for slower scenes.
-        shared_lock = self.simhost is None
-        if busy_fraction > 0.6 or (shared_lock and new_overruns > 0 and busy_fraction > 0.25):
-            self.lab3d.set_rate_hz(max(5.0, rate * 0.75))
-        elif busy_fraction < 0.4 and (new_overruns == 0 or not shared_lock):
-            self.lab3d.set_rate_hz(rate + 2.0)
+        self.lab3d.set_rate_hz(next_rate(
+            self.lab3d.rate_hz, self.lab3d.max_rate_hz, new_overruns, busy_fraction,
+            shared_lock=self.simhost is None, cpu_idle=cpu_idle))
 
     # ---- views --------------------------------------------------------------------------
     def view(self, session, caller: Caller) -> SessionView:

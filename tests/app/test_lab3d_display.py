@@ -1,0 +1,139 @@
+"""The display side of the 3D lab: the scene governor's rules, the wake-up on a change,
+one batch per view per pass, and the pose sent only when it changed."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+import viser
+from viser_client import Probe
+
+from app.runtime.loop import RealTimeLoop
+from app.runtime.session import Session
+from app.viewer import governor
+from app.viewer.governor import CpuIdle, next_rate
+from app.viewer.lab3d import Lab3D
+from app.viewer.scene import torque_arc
+
+pytestmark = pytest.mark.timeout(60)
+
+
+# ---- the governor -----------------------------------------------------------------------
+def test_bikes_in_their_own_process_keep_the_scenes_while_the_machine_has_cpu_to_spare():
+    rate = 30.0
+    for _ in range(10):  # the loop busy and even late, but half the machine idle
+        rate = next_rate(rate, 30.0, new_overruns=5, busy_fraction=0.95, shared_lock=False,
+                         cpu_idle=0.5)
+    assert rate == 30.0
+
+
+def test_bikes_in_their_own_process_slow_the_scenes_when_cpu_is_really_short():
+    rate = next_rate(30.0, 30.0, new_overruns=3, busy_fraction=0.5, shared_lock=False,
+                     cpu_idle=0.02)
+    assert rate == pytest.approx(30.0 * governor.CUT)
+    # Short of CPU but keeping time: the scenes are not the bikes' problem.
+    assert next_rate(20.0, 30.0, new_overruns=0, busy_fraction=0.5, shared_lock=False,
+                     cpu_idle=0.02) == pytest.approx(20.0 + governor.STEP_HZ)
+    for _ in range(30):
+        rate = next_rate(rate, 30.0, new_overruns=1, busy_fraction=0.5, shared_lock=False,
+                         cpu_idle=0.0)
+    assert rate == governor.MIN_HZ
+    # Late and short, or late with some idle below "spare": held, not raised.
+    assert next_rate(10.0, 30.0, 1, 0.5, False, 0.15) == 10.0
+    for _ in range(30):  # CPU to spare again: back to the full rate
+        rate = next_rate(rate, 30.0, new_overruns=1, busy_fraction=0.5, shared_lock=False,
+                         cpu_idle=0.4)
+    assert rate == 30.0
+
+
+def test_bikes_sharing_the_lock_slow_the_scenes_when_the_loop_is_busy():
+    assert next_rate(30.0, 30.0, 0, 0.7, True, 0.9) == pytest.approx(30.0 * governor.CUT)
+    assert next_rate(30.0, 30.0, 2, 0.3, True, 0.9) == pytest.approx(30.0 * governor.CUT)
+    assert next_rate(30.0, 30.0, 2, 0.05, True, 0.0) == 30.0  # another program's doing
+    assert next_rate(10.0, 30.0, 0, 0.1, True, 0.0) == pytest.approx(12.0)
+
+
+def test_cpu_idle_is_a_fraction_of_the_machine():
+    idle = CpuIdle()
+    t = time.perf_counter()
+    while time.perf_counter() - t < 0.3:  # keep one core busy
+        pass
+    value = idle()
+    assert 0.0 <= value <= 1.0
+    assert value < 0.9  # this process alone took a fair share of the machine
+
+
+def test_the_torque_arc_is_cached_and_not_writable():
+    a = torque_arc(0.06, 0.5)
+    assert torque_arc(0.06, 0.5) is a
+    with pytest.raises(ValueError):
+        a[0][0, 0, 0] = 1.0
+
+
+# ---- the display thread on a real viser server --------------------------------------------
+class SlowRig:
+    """One bike, its loop, viser and a Lab3D passing over the views at ``rate_hz``."""
+
+    def __init__(self, rate_hz: float) -> None:
+        self.session = Session(seed=1, lean_deg=1.0)
+        self.server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+        self.loop = RealTimeLoop(lambda: [self.session])
+        self.loop.start()
+        self.lab = Lab3D(self.server, lambda client: self.session, rate_hz=rate_hz)
+        self.lab.start()
+
+    def stop(self) -> None:
+        self.lab.stop()
+        self.loop.stop()
+        self.server.stop()
+
+
+@pytest.fixture
+def slow_rig():
+    rig = SlowRig(rate_hz=1.0)
+    yield rig
+    rig.stop()
+
+
+def _poses_after(probe: Probe, t: float) -> list[float]:
+    return [at for at, m in probe.timed()
+            if at > t and m["type"] == "SetOrientationMessage" and m["name"] == "/bike"]
+
+
+def test_a_change_to_the_bike_is_posed_at_once_between_slow_passes(slow_rig: SlowRig):
+    probe = Probe(slow_rig.server.get_port())
+    try:
+        probe.wait_for(lambda _: probe.lean_deg() is not None)
+        time.sleep(1.2)
+        for kp in (2.8, 3.1, 2.9):
+            sent = time.monotonic()
+            slow_rig.session.update_params({"controller": {"kp_nm_rad": kp}})
+            probe.wait_for(lambda _, sent=sent: _poses_after(probe, sent), timeout=3.0)
+            # A pass comes once a second: without the wake-up most of these would wait
+            # hundreds of milliseconds.
+            assert _poses_after(probe, sent)[0] - sent < 0.25
+            time.sleep(0.4)
+        stats = slow_rig.lab.scene_stats()
+        assert 0.0 < stats["change_to_pose_ms_p95"] < 250.0
+    finally:
+        probe.close()
+
+
+def test_each_pass_sends_each_view_one_frame():
+    slow_rig = SlowRig(rate_hz=10.0)
+    probe = Probe(slow_rig.server.get_port())
+    try:
+        probe.wait_for(lambda _: probe.lean_deg() is not None)
+        time.sleep(1.5)  # the panel built and the first plots sent
+        frames0, passes0 = probe.frames, len(slow_rig.lab._tick_times)
+        time.sleep(3.0)
+        frames = probe.frames - frames0
+        passes = len(slow_rig.lab._tick_times) - passes0
+        # The scene and the panel's turn share one frame: at most one frame a pass (and a
+        # few for the bike's own changes between passes).
+        assert passes >= 20
+        assert frames <= passes + 5, (frames, passes)
+    finally:
+        probe.close()
+        slow_rig.stop()
