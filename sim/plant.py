@@ -82,14 +82,19 @@ class SimPlant:
         """Stand the bike at ``lean_deg``, at rest, wheel stopped; time restarts at 0."""
         self.world.reset(lean_deg)
         self.motor.set_pins(0, 0, 0)
+        if not math.isfinite(self.motor.current_a):  # a run that diverged: a fresh motor too
+            self.motor = MotorModel(self.motor_params, dt_s=self.world.dt)
         self._pins = (0, 0, 0)
         self._restart()
 
     def carry_over(self, old: SimPlant) -> None:
         """Continue from another plant's motion and clock (after a parameter change)."""
         w = old.world
-        self.world.set_motion(w.lean_rad, w.lean_rate_rad_s, w.wheel_speed_rad_s, w.wheel_angle_rad)
-        self.world.fallen = w.fallen
+        motion = (w.lean_rad, w.lean_rate_rad_s, w.wheel_speed_rad_s, w.wheel_angle_rad)
+        if all(map(math.isfinite, motion)) and abs(math.degrees(w.lean_rad)) < 90.0:
+            self.world.set_motion(*motion)
+            self.world.fallen = w.fallen
+        # else the old run had diverged (not finite, or past lying flat): start at rest, upright
         self.command(*old._pins)
         self._steps = round(old.t_s / self.dt)
         self.t_s = self._steps * self.dt

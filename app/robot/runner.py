@@ -67,6 +67,7 @@ from app.robot.link import (
     LinkFailed,
     NotConnected,
     RobotWriteError,
+    check_host,
     check_url,
 )
 from app.robot.table import FIRMWARE_RATE_HZ
@@ -105,8 +106,10 @@ class SerialRunner:
     refusals = REFUSALS
 
     def __init__(self, registry=None, *, base_params: LabParams | None = None,
-                 timeout_s: float = 0.3, retries: int = 3, ready_timeout_s: float = 3.0) -> None:
+                 timeout_s: float = 0.3, retries: int = 3, ready_timeout_s: float = 3.0,
+                 robot_hosts: frozenset[str] = frozenset()) -> None:
         self.registry = registry
+        self.robot_hosts = robot_hosts  # socket:// hosts besides loopback (BIKELAB_ROBOT_HOSTS)
         self.id = ROBOT_ID
         self.lock = threading.RLock()
         self.base_params: LabParams = (base_params or getattr(registry, "base_params", None)
@@ -180,8 +183,9 @@ class SerialRunner:
         return "not connected" + (f" (last error: {self.last_error})" if self.last_error else "")
 
     def connect(self, url: str, mode: str = "tune") -> None:
-        """Open ``url``, wait for READY, read every value back; LinkFailed if it cannot."""
-        url = check_url(url)
+        """Open ``url``, wait for READY, read every value back; LinkFailed if it cannot,
+        HostRefused (before opening anything) for a socket:// host not loopback nor allowed."""
+        url = check_host(check_url(url), self.robot_hosts)
         if mode not in MODES:
             raise ValueError(f"mode must be one of {', '.join(MODES)}")
         with self._connect_lock:

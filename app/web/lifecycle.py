@@ -62,7 +62,8 @@ class Lab:
         self.registry = SessionRegistry(params, mode=st.mode, cap=st.max_sessions + 1,
                                         idle_s=st.idle_timeout_s, session_factory=factory)
         self.loop = self.simhost or RealTimeLoop(self.registry.all)
-        self.robot = SerialRunner(self.registry)  # a real robot on a serial port, if any
+        # A real robot on a serial port, if any.
+        self.robot = SerialRunner(self.registry, robot_hosts=st.robot_host_names)
         self.rules = ClassRules(locked=lambda: self.registry.locked)
         self.seats = Seats(self.registry, max_bikes=st.max_sessions,
                            max_per_address=st.max_bikes_per_client)

@@ -13,7 +13,7 @@ from collections.abc import AsyncIterator
 from fastapi import FastAPI
 from fastapi.staticfiles import StaticFiles
 
-from app.web import errors
+from app.web import errors, openapi
 from app.web.lifecycle import COOKIE_MAX_AGE_S, Lab
 from app.web.routers import (
     actions,
@@ -56,6 +56,7 @@ def create_app(the_lab: Lab) -> FastAPI:
     for module in ROUTERS:
         app.include_router(module.router)
     errors.install(app)
+    openapi.install(app)
     app.mount(pages.DOCS_ASSETS_URL, StaticFiles(directory=pages.SWAGGER_ASSETS), name="docs-assets")
     app.mount("/static", StaticFiles(directory=pages.STATIC), name="static")
     app.add_middleware(Guard, hosts=the_lab.hosts, sockets=the_lab.sockets,

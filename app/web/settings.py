@@ -93,6 +93,8 @@ class Settings(BaseSettings):
                                     "controls, changes to a shared bike and the serial port.")
     allowed_hosts: str = Field("", description="Comma-separated host names (beside IP "
                                "addresses and localhost) the server answers to, e.g. a LAN name.")
+    robot_hosts: str = Field("", description="Comma-separated hosts (names or IP addresses) "
+                             "a socket:// robot may be on besides this machine's loopback.")
     teacher_session_s: float = Field(8 * 3600.0, ge=60.0, le=7 * 86400.0,
                                      description="A teacher's sign-in lasts this long.")
 
@@ -113,6 +115,24 @@ class Settings(BaseSettings):
             if name and not _HOST_NAME.match(name):
                 raise ValueError(f"not a host name: {name!r}")
         return v
+
+    @field_validator("robot_hosts")
+    @classmethod
+    def _robot_hosts_are_hosts(cls, v: str) -> str:
+        for name in (n.strip().lower() for n in v.split(",")):
+            if not name:
+                continue
+            try:
+                ipaddress.ip_address(name.strip("[]"))
+            except ValueError:
+                if not _HOST_NAME.match(name):
+                    raise ValueError(f"not a host name or IP address: {name!r}") from None
+        return v
+
+    @property
+    def robot_host_names(self) -> frozenset[str]:
+        return frozenset(n.strip().lower().strip("[]") for n in self.robot_hosts.split(",")
+                         if n.strip())
 
     @property
     def token_value(self) -> str | None:

@@ -90,7 +90,8 @@ def test_out_of_bounds_error_states_the_bounds(api):
 
 def test_rates_that_are_not_whole_multiples_are_refused(api):
     r = api.patch("/api/params", json={"physics": {"rate_hz": 1100}})
-    assert r.status_code == 422
+    # Each field is valid on its own: a rule between fields is a conflict, named in the message.
+    assert r.status_code == 409 and "whole multiple" in r.json()["detail"][0]["msg"]
     assert api.get("/api/params").json()["physics"]["rate_hz"] == 1000
 
 

@@ -9,8 +9,9 @@ from fastapi import APIRouter, Body
 
 from app.web.deps import BikeDep
 from app.web.models import Ok, PushIn, ResetIn, SpeedIn, StepIn
+from app.web.openapi import BIKE_CHANGE
 
-router = APIRouter(tags=["actions"])
+router = APIRouter(tags=["actions"], responses=BIKE_CHANGE)
 STEP_WAIT_S = 2.0
 
 

@@ -27,16 +27,25 @@ import html
 from typing import Any
 
 from fastapi import APIRouter, HTTPException, Response
-from fastapi.responses import HTMLResponse, JSONResponse
+from fastapi.responses import HTMLResponse
 from pydantic import Field
 
 from app.core.lessons import Lesson, LessonBook, StepRefused, lesson_book, render
 from app.core.params import ParamError, flatten
 from app.web.access import Refused
 from app.web.deps import BikeDep, LabDep, TeacherDep
-from app.web.models import Strict
+from app.web.errors import field_error, invalid, param_error, problem
+from app.web.models import CsvResponse, Strict
+from app.web.openapi import BIKE_CHANGE, TEACHER, TEACHER_ONLY, refusals
 
 router = APIRouter(tags=["lessons"])
+NO_LESSON = refusals(404, d404="No such lesson.")
+STEP_READ = refusals(403, 404, 409, d404="No such lesson or step.",
+                     d409="Not now: the step's order (see `detail`).")
+STEP_CHANGE = {**STEP_READ, **BIKE_CHANGE, **refusals(
+    403, 404, either=(409,), d403="Not the caller's to do: the robot's step is the teacher's, or "
+    "the bike is another's.", d404="No such lesson or step.", d409="Not now: the step's order "
+    "(a `Problem`), or parameters breaking a rule between fields (an `Invalid`).")}
 
 
 class EnterIn(Strict):
@@ -95,13 +104,13 @@ def _do(fn, *args):
     try:
         return fn(*args)
     except StepRefused as exc:
-        return JSONResponse(status_code=409, content={"detail": str(exc)})
+        return problem(409, str(exc))
     except KeyError as exc:
-        return JSONResponse(status_code=404, content={"detail": str(exc).strip("'\"")})
+        return problem(404, str(exc).strip("'\""))
     except ParamError as exc:
-        return JSONResponse(status_code=422, content={"detail": exc.errors})
+        return param_error(exc)
     except Refused as exc:
-        return JSONResponse(status_code=403, content={"detail": str(exc)})
+        return problem(403, str(exc))
 
 
 def lesson_view(book: LessonBook, lesson: Lesson, sid: str) -> dict[str, Any]:
@@ -125,13 +134,13 @@ def list_lessons(bike: BikeDep, lab: LabDep) -> dict:
             "assigned": book.assigned, "locked": book.assigned_lock}
 
 
-@router.get("/api/lessons/{name}")
+@router.get("/api/lessons/{name}", responses=NO_LESSON)
 def get_lesson(name: str, bike: BikeDep, lab: LabDep) -> dict:
     book = _book(lab)
     return lesson_view(book, _lesson(book, name), bike.id)
 
 
-@router.post("/api/lessons/{name}/start")
+@router.post("/api/lessons/{name}/start", responses=STEP_CHANGE)
 def start_lesson(name: str, bike: BikeDep, lab: LabDep):
     book = _book(lab)
     _lesson(book, name)
@@ -139,14 +148,14 @@ def start_lesson(name: str, bike: BikeDep, lab: LabDep):
     return result if isinstance(result, Response) else book.summary(bike.id, name)
 
 
-@router.get("/api/lessons/{name}/steps/{index}")
+@router.get("/api/lessons/{name}/steps/{index}", responses=STEP_READ)
 def get_step(name: str, index: int, bike: BikeDep, lab: LabDep):
     book = _book(lab)
     _lesson(book, name)
     return _do(book.step_view, bike.id, name, index)
 
 
-@router.post("/api/lessons/{name}/steps/{index}/enter")
+@router.post("/api/lessons/{name}/steps/{index}/enter", responses=STEP_CHANGE)
 def enter(name: str, index: int, body: EnterIn, bike: BikeDep, lab: LabDep):
     book = _book(lab)
     _lesson(book, name)
@@ -154,28 +163,27 @@ def enter(name: str, index: int, body: EnterIn, bike: BikeDep, lab: LabDep):
     return result if isinstance(result, Response) else book.step_view(bike.id, name, index)
 
 
-@router.post("/api/lessons/{name}/steps/{index}/run")
+@router.post("/api/lessons/{name}/steps/{index}/run", responses=STEP_CHANGE)
 def run_step(name: str, index: int, bike: BikeDep, lab: LabDep):
     book = _book(lab)
     lesson = _lesson(book, name)
     if 0 <= index < len(lesson.steps) and lesson.steps[index].experiment is not None \
             and lesson.steps[index].experiment.name == "robot_readback" and not bike.operator:
-        return JSONResponse(status_code=403, content={
-            "detail": "the robot is the teacher's: the teacher runs this step at the robot"})
+        return problem(403, "the robot is the teacher's: the teacher runs this step at the robot")
     result = _do(book.run, LessonBike(bike), name, index)
     if isinstance(result, Response):
         return result
     return book.step_view(bike.id, name, index)
 
 
-@router.post("/api/lessons/{name}/steps/{index}/check")
+@router.post("/api/lessons/{name}/steps/{index}/check", responses=STEP_CHANGE)
 def check_step(name: str, index: int, bike: BikeDep, lab: LabDep):
     book = _book(lab)
     _lesson(book, name)
     return _do(book.check, LessonBike(bike), name, index)
 
 
-@router.post("/api/lessons/{name}/steps/{index}/reset")
+@router.post("/api/lessons/{name}/steps/{index}/reset", responses=STEP_CHANGE)
 def reset_step(name: str, index: int, bike: BikeDep, lab: LabDep):
     book = _book(lab)
     _lesson(book, name)
@@ -193,7 +201,7 @@ def _students(lab) -> list[tuple[str, str]]:
     return out
 
 
-@router.get("/api/teacher/lessons")
+@router.get("/api/teacher/lessons", responses=TEACHER, openapi_extra=TEACHER_ONLY)
 def teacher_grid(_: TeacherDep, lab: LabDep) -> dict:
     """The class × lessons grid: steps passed, per student and lesson."""
     book = _book(lab)
@@ -205,7 +213,8 @@ def teacher_grid(_: TeacherDep, lab: LabDep) -> dict:
     return grid
 
 
-@router.get("/api/teacher/lessons.csv")
+@router.get("/api/teacher/lessons.csv", response_class=CsvResponse, openapi_extra=TEACHER_ONLY,
+            responses={200: {"description": "The class × lessons grid."}, **TEACHER})
 def teacher_grid_csv(_: TeacherDep, lab: LabDep) -> Response:
     book = _book(lab)
     students = _students(lab)
@@ -214,7 +223,7 @@ def teacher_grid_csv(_: TeacherDep, lab: LabDep) -> Response:
     lines = text.splitlines()
     out = ["name," + lines[0]] + [
         f"{_csv_cell(names.get(line.split(',', 1)[0], ''))},{line}" for line in lines[1:]]
-    return Response("\n".join(out) + "\n", media_type="text/csv", headers={
+    return CsvResponse("\n".join(out) + "\n", headers={
         "Content-Disposition": 'attachment; filename="bikelab-lessons.csv"'})
 
 
@@ -225,7 +234,8 @@ def _csv_cell(text: str) -> str:
     return text
 
 
-@router.post("/api/teacher/lessons/assign")
+@router.post("/api/teacher/lessons/assign", responses={**TEACHER, **NO_LESSON},
+             openapi_extra=TEACHER_ONLY)
 def assign(body: AssignIn, _: TeacherDep, lab: LabDep):
     """Open a lesson on every student's lab, set up on every bike; optionally lock its set-up."""
     book = _book(lab)
@@ -239,7 +249,7 @@ def assign(body: AssignIn, _: TeacherDep, lab: LabDep):
         try:
             s.update_params(setup)
         except (ParamError, ValueError) as exc:
-            return JSONResponse(status_code=422, content={"detail": str(exc)})
+            return invalid([field_error("name", f"name: {exc}")])
     book.assign(body.name, body.lock)
     if body.lock:
         registry.lock(frozenset(registry.locked) | book.setup_fields(body.name))

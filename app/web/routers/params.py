@@ -8,6 +8,7 @@ from app.core.params import LabParams, ParamError
 from app.web.deps import BikeDep
 from app.web.errors import param_error
 from app.web.models import ParamsPatch
+from app.web.openapi import BIKE_CHANGE, CONFLICT
 
 router = APIRouter(tags=["parameters"])
 
@@ -18,9 +19,9 @@ def get_params(bike: BikeDep) -> LabParams:
 
 
 @router.patch("/api/params", response_model=LabParams,
-              responses={422: {"description": "a field out of bounds, of the wrong type, "
-                               "not finite or unknown; nothing was changed"},
-                         403: {"description": "locked by the teacher, or not this caller's bike"}})
+              responses={422: {"description": "A field out of bounds, of the wrong type or "
+                               "unknown: each named with its bounds. Nothing was changed."},
+                         **BIKE_CHANGE, **CONFLICT})
 def patch_params(patch: ParamsPatch, bike: BikeDep):  # type: ignore[valid-type]
     try:
         return bike.update_params(patch.model_dump(exclude_unset=True))

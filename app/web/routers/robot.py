@@ -4,7 +4,9 @@ The serial port is a physical machine, so every route here is the teacher's: 401
 a credential, 403 with a wrong one. ``GET /api/robot`` (the link's status and values) is
 also open to students when the teacher allows it (``POST /api/teacher/robot-access``). A write answers
 with the value the robot echoed, or 422 with the robot's reason and bounds; a bad URL is
-a 422, a port that cannot be opened or a robot that does not answer a 502.
+a 422, a ``socket://`` host neither loopback nor in ``BIKELAB_ROBOT_HOSTS`` a 403 (nothing
+is opened), a port that cannot be opened or a robot that does not answer a 502. Every
+refusal here is an ``Invalid`` body (``{"detail": [FieldError]}``).
 """
 
 from __future__ import annotations
@@ -13,30 +15,41 @@ from typing import Any, Literal
 
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse, PlainTextResponse, Response
-from pydantic import Field
+from pydantic import Field, field_validator
 from starlette.concurrency import run_in_threadpool
 
 from app.robot.client import RobotError
 from app.robot.link import (
+    URL_PATTERN,
     AlreadyConnected,
+    HostRefused,
     LinkFailed,
     NotConnected,
     RobotWriteError,
-    check_url,
+    check_host,
+    check_url_exact,
     list_ports,
 )
 from app.robot.runner import SerialRunner
 from app.web.access import Command, Refused, authorize
 from app.web.deps import CallerDep, LabDep, TeacherDep, require_teacher
 from app.web.models import Strict
+from app.web.openapi import DESCRIPTIONS, TEACHER, TEACHER_ONLY, refusals
 
 router = APIRouter(tags=["robot"])
 
 
 class ConnectIn(Strict):
-    url: str = Field(..., min_length=1, max_length=200,
-                     description="A serial device (/dev/ttyACM0, COM3) or socket://host:port.")
+    url: str = Field(..., min_length=1, max_length=200, pattern=URL_PATTERN,
+                     description="A serial device (/dev/ttyACM0, COM3) or socket://host:port "
+                     "(host: this machine's loopback, or one in BIKELAB_ROBOT_HOSTS).",
+                     examples=["/dev/ttyACM0"])
     mode: Literal["tune", "pass", "stop"] = Field("tune", description="The mode to start in.")
+
+    @field_validator("url", mode="before")
+    @classmethod
+    def _url(cls, v: Any) -> Any:
+        return check_url_exact(v) if isinstance(v, str) else v
 
 
 class ModeIn(Strict):
@@ -54,8 +67,20 @@ def robot_of(request: Request) -> SerialRunner:
     return request.app.state.lab.robot
 
 
-def _error(status: int, msg: str, **extra: Any) -> JSONResponse:
-    return JSONResponse(status_code=status, content={"detail": [{"msg": msg, **extra}]})
+def _error(status: int, msg: str, field: str = "", **extra: Any) -> JSONResponse:
+    return JSONResponse(status_code=status,
+                        content={"detail": [{"field": field, "msg": msg, **extra}]})
+
+
+def _robot(*codes: int, **descriptions: str) -> dict[int, Any]:
+    """The refusals of a robot route: the teacher's, then ``codes`` as ``Invalid`` bodies."""
+    return {**TEACHER, **refusals(invalid=codes, **descriptions)}
+
+
+LINK = (409, 422, 502, 504)  # not connected; the robot refused; the link failed; no answer
+WRITE_DOC = {"d409": "No robot is connected.",
+             "d422": "The robot refused the value (NAK): its reason and bounds. Nothing changed.",
+             "d502": DESCRIPTIONS[502], "d504": DESCRIPTIONS[504]}
 
 
 def _robot_call(fn, *args):
@@ -71,7 +96,8 @@ def _robot_call(fn, *args):
         return _error(502, f"the robot did not do it: {exc}")
 
 
-@router.get("/api/robot")
+@router.get("/api/robot", responses=TEACHER, openapi_extra={"security": [
+    *TEACHER_ONLY["security"], {}]})
 def get_robot(caller: CallerDep, lab: LabDep, request: Request) -> dict:
     """The link's status, the robot's values with their bounds, passthrough timing."""
     policy = lab.rules.policy()
@@ -82,19 +108,23 @@ def get_robot(caller: CallerDep, lab: LabDep, request: Request) -> dict:
     return lab.robot.status()
 
 
-@router.get("/api/robot/ports")
+@router.get("/api/robot/ports", responses=TEACHER, openapi_extra=TEACHER_ONLY)
 def get_ports(_: TeacherDep) -> list[dict[str, str]]:
     """Serial ports on this machine."""
     return list_ports()
 
 
-@router.post("/api/robot/connect")
+@router.post("/api/robot/connect", openapi_extra=TEACHER_ONLY, responses=_robot(
+    403, 409, 502, d403="Not the teacher's token, or a socket:// host neither loopback nor in "
+    "BIKELAB_ROBOT_HOSTS (nothing was opened).", d409="A robot is connected: disconnect first.",
+    d502="The port could not be opened, or no robot answered on it."))
 def post_connect(body: ConnectIn, _: TeacherDep, request: Request):
     robot = robot_of(request)
+    url = body.url
     try:
-        url = check_url(body.url)
-    except ValueError as exc:
-        return _error(422, str(exc), field="url")
+        check_host(url, robot.robot_hosts)
+    except HostRefused as exc:
+        return _error(403, str(exc), field="url")
     try:
         robot.connect(url, body.mode)
     except AlreadyConnected as exc:
@@ -104,21 +134,21 @@ def post_connect(body: ConnectIn, _: TeacherDep, request: Request):
     return robot.status()
 
 
-@router.post("/api/robot/disconnect")
+@router.post("/api/robot/disconnect", responses=TEACHER, openapi_extra=TEACHER_ONLY)
 def post_disconnect(_: TeacherDep, request: Request) -> dict:
     robot = robot_of(request)
     robot.disconnect()
     return robot.status()
 
 
-@router.post("/api/robot/mode")
+@router.post("/api/robot/mode", responses=_robot(*LINK, **WRITE_DOC), openapi_extra=TEACHER_ONLY)
 def post_mode(body: ModeIn, _: TeacherDep, request: Request):
     robot = robot_of(request)
     result = _robot_call(robot.set_mode, body.mode)
     return result if isinstance(result, Response) else robot.status()
 
 
-@router.post("/api/robot/set")
+@router.post("/api/robot/set", responses=_robot(*LINK, **WRITE_DOC), openapi_extra=TEACHER_ONLY)
 def post_set(body: SetIn, _: TeacherDep, request: Request):
     """Write one value; shown as applied only with the robot's ACK (the echoed value)."""
     robot = robot_of(request)
@@ -128,14 +158,16 @@ def post_set(body: SetIn, _: TeacherDep, request: Request):
     return {"name": body.name, "value": result, "in_force": robot.robot_values()[body.name]}
 
 
-@router.post("/api/robot/save")
+@router.post("/api/robot/save", responses=_robot(*LINK, **WRITE_DOC), openapi_extra=TEACHER_ONLY)
 def post_save(_: TeacherDep, request: Request):
     robot = robot_of(request)
     result = _robot_call(robot.save)
     return result if isinstance(result, Response) else {"saved": True}
 
 
-@router.get("/api/robot/gains.txt", response_class=PlainTextResponse)
+@router.get("/api/robot/gains.txt", response_class=PlainTextResponse, openapi_extra=TEACHER_ONLY,
+            responses={200: {"description": "`NAME = VALUE` a line."},
+                       **_robot(409, 502, 504, **WRITE_DOC)})
 def get_gains(_: TeacherDep, request: Request):
     """The robot's values as a text file, ``NAME = VALUE`` a line."""
     result = _robot_call(robot_of(request).export_gains)
@@ -145,8 +177,9 @@ def get_gains(_: TeacherDep, request: Request):
         "Content-Disposition": 'attachment; filename="bikelab-robot-gains.txt"'})
 
 
-@router.post("/api/robot/gains", openapi_extra={"requestBody": {"content": {
-    "text/plain": {"schema": {"type": "string"}}}, "required": True}})
+@router.post("/api/robot/gains", openapi_extra={**TEACHER_ONLY, "requestBody": {"content": {
+    "text/plain": {"schema": {"type": "string", "maxLength": 20000}}}, "required": True}},
+    responses=_robot(*LINK, 413, **WRITE_DOC, d413="The file is larger than 20000 bytes."))
 async def post_gains(_: TeacherDep, request: Request):
     """Restore a file from ``GET /api/robot/gains.txt``; a bad line refuses the whole file."""
     robot = robot_of(request)

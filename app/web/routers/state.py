@@ -11,13 +11,14 @@ from fastapi import APIRouter, HTTPException, Query
 from app.runtime.session import SessionState
 from app.web.access import Command, authorize
 from app.web.deps import BikeDep, CallerDep, LabDep
+from app.web.openapi import refusals
 
 router = APIRouter(tags=["state"])
 
 
 @router.get("/api/state", response_model=SessionState,
-            responses={403: {"description": "not a bike this caller may watch"},
-                       404: {"description": "no such bike"}})
+            responses=refusals(403, 404, d403="Not a bike this caller may watch.",
+                               d404="No such bike."))
 def get_state(bike: BikeDep, caller: CallerDep, lab: LabDep,
               session: Annotated[str | None, Query(max_length=64, description=(
                   "A bike's public id (as the teacher's table and the projector show it)"))] = None,

@@ -1,7 +1,7 @@
 """The student's own seat: the name shown in the teacher's table.
 
 - ``GET /api/me``: ``{"session_id", "name", "mode", "role"}`` (the public id only).
-- ``POST /api/me/name`` ``{"name": str}`` (1 to 40 characters): 204.
+- ``POST /api/me/name`` ``{"name": str}`` (1 to 40 characters, one not a space): 204.
 """
 
 from __future__ import annotations
@@ -10,6 +10,7 @@ from fastapi import APIRouter, HTTPException, Request, Response
 
 from app.web.deps import CallerDep, LabDep
 from app.web.models import NameIn
+from app.web.openapi import refusals
 from app.web.seats import SEAT_COOKIE, SeatRefused
 
 router = APIRouter(tags=["students"])
@@ -22,11 +23,10 @@ def get_me(request: Request, caller: CallerDep, lab: LabDep) -> dict:
             "mode": lab.registry.mode, "role": caller.role.value}
 
 
-@router.post("/api/me/name", status_code=204)
+@router.post("/api/me/name", status_code=204, responses=refusals(
+    409, d409="No seat to name: open the lab page (`/lab/`) first."))
 def set_name(body: NameIn, request: Request, lab: LabDep) -> Response:
-    name = " ".join(body.name.split())
-    if not name or not name.isprintable():
-        raise HTTPException(422, "a name must be printable text")
+    name = body.shown()
     try:
         lab.seats.set_name(request.cookies.get(SEAT_COOKIE, ""), name)
     except SeatRefused as exc:

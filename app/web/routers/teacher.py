@@ -31,15 +31,15 @@ import time
 from typing import Annotated
 
 from fastapi import APIRouter, Body, HTTPException, Request, Response
-from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field
 
 from app.core.actions import Push, bounds
 from app.core.params import ParamError, fields
 from app.web.access import is_loopback, token_matches
 from app.web.deps import CallerDep, ClassroomDep, LabDep, RegistryDep, TeacherDep
-from app.web.errors import param_error
+from app.web.errors import field_error, invalid, param_error, problem
 from app.web.models import ParamsPatch, ResetIn, Strict
+from app.web.openapi import CONFLICT, TEACHER, TEACHER_ONLY, refusals
 from app.web.signin import TEACHER_COOKIE
 
 router = APIRouter(tags=["teacher"])
@@ -95,8 +95,9 @@ class ChallengeIn(Strict):
 
 
 class LockIn(Strict):
-    fields: list[str] = Field(..., max_length=200,
-                              description="Dotted parameter names students may no longer change.")
+    fields: list[str] = Field(..., max_length=200, json_schema_extra={
+        "items": {"type": "string", "enum": sorted(FIELD_NAMES)}},
+        description="Dotted parameter names students may no longer change.")
 
 
 class ResetAllIn(ResetIn):
@@ -112,7 +113,7 @@ def _finite(x: float) -> float:
 
 
 @router.post("/api/teacher/login", status_code=204,
-             responses={403: {"description": "wrong token"}, 429: {"description": "too many tries"}})
+             responses=refusals(403, 429, d403="That is not the teacher's token."))
 def login(body: LoginIn, request: Request, lab: LabDep) -> Response:
     """Check the token; sign this browser in with an expiring, signed session cookie."""
     address = request.client.host if request.client else "?"
@@ -146,7 +147,8 @@ def me(request: Request, caller: CallerDep, lab: LabDep) -> Me:
               mode=st.mode, prefill=prefill)
 
 
-@router.get("/api/teacher/sessions", response_model=list[SessionRow])
+@router.get("/api/teacher/sessions", response_model=list[SessionRow], responses=TEACHER,
+            openapi_extra=TEACHER_ONLY)
 def list_sessions(_: TeacherDep, lab: LabDep, registry: RegistryDep) -> list[SessionRow]:
     now = time.monotonic()
     rows = []
@@ -167,7 +169,7 @@ def list_sessions(_: TeacherDep, lab: LabDep, registry: RegistryDep) -> list[Ses
     return rows
 
 
-@router.get("/api/teacher/class")
+@router.get("/api/teacher/class", responses=TEACHER, openapi_extra=TEACHER_ONLY)
 def get_class(_: TeacherDep, lab: LabDep, registry: RegistryDep) -> dict:
     return {"mode": registry.mode, "locked": sorted(registry.locked),
             "challenge": lab.classroom.challenge_dict(),
@@ -175,14 +177,14 @@ def get_class(_: TeacherDep, lab: LabDep, registry: RegistryDep) -> dict:
             "can_undo": lab.classroom.can_undo()}
 
 
-@router.get("/api/teacher/fields")
+@router.get("/api/teacher/fields", responses=TEACHER, openapi_extra=TEACHER_ONLY)
 def get_fields(_: TeacherDep) -> list[dict]:
     """Every parameter students could be kept from changing, with its label and folder."""
     return [{"name": f.name, "label": f.label, "group": f.group, "unit": f.unit,
              "beginner": f.beginner} for f in FIELDS]
 
 
-@router.post("/api/teacher/broadcast")
+@router.post("/api/teacher/broadcast", responses={**TEACHER, **CONFLICT}, openapi_extra=TEACHER_ONLY)
 def broadcast(body: BroadcastIn, _: TeacherDep, classroom: ClassroomDep, registry: RegistryDep):
     """Apply a preset (whole or partial) to every bike, and/or set the class's challenge.
 
@@ -200,57 +202,57 @@ def broadcast(body: BroadcastIn, _: TeacherDep, classroom: ClassroomDep, registr
     return {"sessions": n, "challenge": registry.challenge}
 
 
-@router.post("/api/teacher/challenge")
+@router.post("/api/teacher/challenge", responses=TEACHER, openapi_extra=TEACHER_ONLY)
 def set_challenge(body: ChallengeIn, _: TeacherDep, classroom: ClassroomDep):
     classroom.set_challenge(body.text, body.balance_s, body.push_ns)
     return {"challenge": classroom.challenge_dict()}
 
 
-@router.post("/api/teacher/undo")
+@router.post("/api/teacher/undo", responses={**TEACHER, **refusals(409, d409="Nothing to undo.")},
+             openapi_extra=TEACHER_ONLY)
 def undo(_: TeacherDep, classroom: ClassroomDep):
     try:
         return {"sessions": classroom.undo()}
     except LookupError as exc:
-        return JSONResponse(status_code=409, content={"detail": str(exc)})
+        return problem(409, str(exc))
 
 
-@router.post("/api/teacher/restore-defaults")
+@router.post("/api/teacher/restore-defaults", responses=TEACHER, openapi_extra=TEACHER_ONLY)
 def restore_defaults(_: TeacherDep, classroom: ClassroomDep):
     return {"sessions": classroom.restore_defaults()}
 
 
-@router.post("/api/teacher/pause-all")
+@router.post("/api/teacher/pause-all", responses=TEACHER, openapi_extra=TEACHER_ONLY)
 def pause_all(_: TeacherDep, classroom: ClassroomDep):
     return {"sessions": classroom.pause_all(True)}
 
 
-@router.post("/api/teacher/resume-all")
+@router.post("/api/teacher/resume-all", responses=TEACHER, openapi_extra=TEACHER_ONLY)
 def resume_all(_: TeacherDep, classroom: ClassroomDep):
     return {"sessions": classroom.pause_all(False)}
 
 
-@router.post("/api/teacher/reset-all")
+@router.post("/api/teacher/reset-all", responses=TEACHER, openapi_extra=TEACHER_ONLY)
 def reset_all(_: TeacherDep, classroom: ClassroomDep,
               body: Annotated[ResetAllIn | None, Body()] = None):
     return {"sessions": classroom.reset_all((body or ResetAllIn()).lean_deg)}
 
 
-@router.post("/api/teacher/lock")
+@router.post("/api/teacher/lock", responses=TEACHER, openapi_extra=TEACHER_ONLY)
 def lock(body: LockIn, _: TeacherDep, registry: RegistryDep):
     unknown = sorted(set(body.fields) - FIELD_NAMES)
     if unknown:
-        return JSONResponse(status_code=422, content={"detail": [
-            {"field": "fields", "msg": f"unknown parameters: {', '.join(unknown)}"}]})
+        return invalid([field_error("fields", f"fields: unknown parameters: {', '.join(unknown)}")])
     registry.lock(frozenset(body.fields))
     return {"locked": sorted(registry.locked)}
 
 
-@router.get("/api/teacher/lock")
+@router.get("/api/teacher/lock", responses=TEACHER, openapi_extra=TEACHER_ONLY)
 def get_lock(_: TeacherDep, registry: RegistryDep):
     return {"locked": sorted(registry.locked), "challenge": registry.challenge}
 
 
-@router.post("/api/teacher/robot-access")
+@router.post("/api/teacher/robot-access", responses=TEACHER, openapi_extra=TEACHER_ONLY)
 def robot_access(body: RobotAccessIn, _: TeacherDep, lab: LabDep):
     """Let students watch the real robot (read only), or not (the default)."""
     lab.rules.students_see_robot = body.students_may_watch

@@ -16,12 +16,12 @@ import time
 from typing import Annotated
 
 from fastapi import APIRouter, Query, WebSocket
-from fastapi.responses import PlainTextResponse, Response
 from starlette.websockets import WebSocketDisconnect
 
 from app.runtime.pacer import Pacer
 from app.web.access import Command, Refused, authorize
 from app.web.deps import BikeDep, caller_of, lab_of
+from app.web.models import CsvResponse
 
 router = APIRouter(tags=["telemetry"])
 CLOSE_GONE = 4404
@@ -31,13 +31,13 @@ CHECK_EVERY_S = 1.0
 _snapshots: dict[str, tuple[float, str]] = {}  # one JSON text per bike per frame, shared
 
 
-@router.get("/api/telemetry.csv", response_class=PlainTextResponse)
-def get_telemetry_csv(bike: BikeDep,
-                      seconds: Annotated[float, Query(gt=0, le=60)] = 10.0) -> Response:
+@router.get("/api/telemetry.csv", response_class=CsvResponse, responses={200: {
+    "description": "One row per control period, the columns of `app/core/row.py`."}})
+def get_telemetry_csv(bike: BikeDep, seconds: Annotated[float, Query(
+        gt=0, le=60, description="How far back, in seconds (at most 60).")] = 10.0) -> CsvResponse:
     rows = bike.history(seconds)
     body = bike.telemetry.to_csv(rows)
-    return Response(body, media_type="text/csv",
-                    headers={"Content-Disposition": 'attachment; filename="bikelab-telemetry.csv"'})
+    return CsvResponse(body, headers={"Content-Disposition": 'attachment; filename="bikelab-telemetry.csv"'})
 
 
 def _snapshot(session, max_age_s: float) -> str:
