@@ -30,6 +30,7 @@ import argparse
 import asyncio
 import contextlib
 import os
+import resource
 import signal
 import socket
 import statistics
@@ -47,6 +48,7 @@ from viser import _messages
 TOKEN = "hostile-bench-Zq7xLp3mVt9K"
 STUDENTS = 10
 HOSTILE = "127.0.0.99"
+ATTACKS = frozenset({"sockets", "relays", "bodies"})
 
 
 def free_port() -> int:
@@ -178,20 +180,25 @@ class Hostile:
                     pass  # the server stopped reading: that is the point
                 self.counts["bodies_sent"] += 1
 
-    def tasks(self, stop: asyncio.Event) -> list[asyncio.Task]:
-        ts = [asyncio.create_task(self.hold_socket(stop, "/api/telemetry?hz=60")) for _ in range(200)]
-        ts += [asyncio.create_task(self.hold_socket(
-            stop, "/lab", subprotocols=[f"viser-v{viser.__version__}"])) for _ in range(50)]
-        ts.append(asyncio.create_task(self.bodies(stop)))
+    def tasks(self, stop: asyncio.Event, attacks: frozenset[str] = ATTACKS) -> list[asyncio.Task]:
+        ts = []
+        if "sockets" in attacks:
+            ts += [asyncio.create_task(self.hold_socket(stop, "/api/telemetry?hz=60"))
+                   for _ in range(200)]
+        if "relays" in attacks:
+            ts += [asyncio.create_task(self.hold_socket(
+                stop, "/lab", subprotocols=[f"viser-v{viser.__version__}"])) for _ in range(50)]
+        if "bodies" in attacks:
+            ts.append(asyncio.create_task(self.bodies(stop)))
         return ts
 
 
-async def hostile_child(port: int, seconds: float) -> None:
+async def hostile_child(port: int, seconds: float, attacks: frozenset[str] = ATTACKS) -> None:
     """The hostile client, in a process of its own (its own interpreter and event loop, as
     another machine would be): runs for ``seconds`` and prints what it got as JSON."""
     hostile = Hostile(port)
     stop = asyncio.Event()
-    tasks = hostile.tasks(stop)
+    tasks = hostile.tasks(stop, attacks)
     await asyncio.sleep(seconds)
     stop.set()
     await asyncio.gather(*tasks, return_exceptions=True)
@@ -222,17 +229,20 @@ def cpu_s(server: psutil.Process) -> tuple[float, float]:
 
 
 async def phase(name: str, seconds: float, students: list[Student], admin: httpx.AsyncClient,
-                hostile: bool, server: psutil.Process) -> dict:
+                hostile: bool, server: psutil.Process, attacks: frozenset[str] = ATTACKS) -> dict:
     for s in students:
         s.latencies.clear()
         s.errors = 0
     t_sim0 = await sim_times(admin)
     cpu0 = cpu_s(server)
+    own0 = time.process_time()
+    kids0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.monotonic()
     child = None
     if hostile:
         child = await asyncio.create_subprocess_exec(
             sys.executable, __file__, "--hostile-child", str(admin.base_url.port), str(seconds),
+            "--attacks", ",".join(sorted(attacks)),
             stdout=asyncio.subprocess.PIPE)
     hz = []
     while time.monotonic() - t0 < seconds:
@@ -241,10 +251,12 @@ async def phase(name: str, seconds: float, students: list[Student], admin: httpx
     t_sim1 = await sim_times(admin)
     wall = time.monotonic() - t0
     cpu1 = cpu_s(server)
+    own1 = time.process_time()
     counts = {}
     if child is not None:
         out, _ = await child.communicate()
         counts = msgspec.json.decode(out.strip().splitlines()[-1]) if out.strip() else {}
+    kids1 = resource.getrusage(resource.RUSAGE_CHILDREN)  # the hostile child, once it ended
     lat = sorted(x for s in students for x in s.latencies)
     rtf = [(t_sim1[k] - t_sim0[k]) / wall for k in t_sim0 if k in t_sim1]
     return {
@@ -258,6 +270,9 @@ async def phase(name: str, seconds: float, students: list[Student], admin: httpx
         "real_time_factor_median": statistics.median(rtf),
         "server_cpu_pct": 100 * (cpu1[0] - cpu0[0]) / wall,
         "worker_cpu_pct": 100 * (cpu1[1] - cpu0[1]) / wall,
+        "students_cpu_pct": 100 * (own1 - own0) / wall,
+        "hostile_cpu_pct": 100 * (kids1.ru_utime + kids1.ru_stime
+                                  - kids0.ru_utime - kids0.ru_stime) / wall,
         "hostile": counts,
     }
 
@@ -289,7 +304,7 @@ async def run(args) -> list[dict]:
                 results.append(await phase(f"quiet {i + 1}", args.seconds, students, admin, False,
                                              proc))
                 results.append(await phase(f"hostile {i + 1}", args.seconds, students, admin, True,
-                                             proc))
+                                             proc, args.attacks))
             results.append(await phase(f"quiet {args.rounds + 1}", args.seconds, students, admin,
                                        False, proc))
             stop.set()
@@ -309,16 +324,25 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0, help="length of each phase")
     ap.add_argument("--rounds", type=int, default=2, help="quiet/hostile pairs (then one quiet)")
+    ap.add_argument("--attacks", default=",".join(sorted(ATTACKS)),
+                    help="what the hostile client does, comma-separated: "
+                         "sockets (200 telemetry sockets at 60 Hz), relays (50 relay "
+                         "connections), bodies (10 MB and chunked 2 MB bodies); default all")
     ap.add_argument("--hostile-child", nargs=2, metavar=("PORT", "SECONDS"),
                     help=argparse.SUPPRESS)
     args = ap.parse_args()
+    args.attacks = frozenset(a.strip() for a in args.attacks.split(",") if a.strip())
+    if not args.attacks or not args.attacks <= ATTACKS:
+        ap.error(f"--attacks: choose from {', '.join(sorted(ATTACKS))}")
     if args.hostile_child:
-        asyncio.run(hostile_child(int(args.hostile_child[0]), float(args.hostile_child[1])))
+        asyncio.run(hostile_child(int(args.hostile_child[0]), float(args.hostile_child[1]),
+                                  args.attacks))
         return
     results = asyncio.run(run(args))
     keys = ("state_latency_ms_median", "state_latency_ms_p90", "reads", "read_errors",
             "loop_hz_median",
-            "real_time_factor_min", "real_time_factor_median", "server_cpu_pct", "worker_cpu_pct")
+            "real_time_factor_min", "real_time_factor_median", "server_cpu_pct", "worker_cpu_pct",
+            "students_cpu_pct", "hostile_cpu_pct")
     print(f"{'':28s}" + "".join(f"{r['phase']:>14s}" for r in results))
     for k in keys:
         print(f"{k:28s}" + "".join(f"{r[k]:14.3f}" for r in results))

@@ -11,7 +11,8 @@
   are closed at once; after that each refusal waits (half a second more per refusal, at
   most five seconds) before it is answered, so a script that reconnects in a loop costs the
   server a few handshakes a second, not hundreds. A waiting refusal costs no CPU.
-- **Body size**: at most ``MAX_BODY_BYTES``; more is 413, read no further.
+- **Body size**: at most ``MAX_BODY_BYTES``; more is 413, read no further: every refusal
+  here closes the connection, so the rest of a refused body is never read.
 - **Headers** on every page: no framing (``X-Frame-Options``, CSP ``frame-ancestors``),
   no MIME sniffing, no referrer to other sites.
 - **The seat cookie** is renewed on each response to a request that used it.
@@ -182,9 +183,11 @@ async def refuse_socket(scope: Scope, receive: Receive, send: Send, code: int, r
 
 async def _respond(send: Send, status: int, detail: str) -> None:
     body = ('{"detail": "' + detail.replace('"', "'") + '"}').encode()
+    # The connection is closed after a refusal: kept alive, the server would read the rest of
+    # a body it refused (10 MB sent after a 413 would all be parsed and thrown away).
     await send({"type": "http.response.start", "status": status, "headers": [
         (b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
-        *SECURITY_HEADERS]})
+        (b"connection", b"close"), *SECURITY_HEADERS]})
     await send({"type": "http.response.body", "body": body})
 
 
