@@ -39,14 +39,27 @@ class TelemetryRing:
             self._count += 1
 
     def extend(self, rows: np.ndarray) -> None:
-        """Append many rows at once (oldest first)."""
-        rows = rows[-self.capacity:]
+        """Append many rows at once (oldest first).
+
+        Called for every bike at the loop's rate with a row or two: one slice
+        assignment when the block does not wrap (numpy's per-call cost is most of it).
+        """
         n = len(rows)
-        first = min(n, self.capacity - self._next)
-        self._data[self._next:self._next + first] = rows[:first]
-        self._data[:n - first] = rows[first:]
-        self._next = (self._next + n) % self.capacity
-        self._count = min(self.capacity, self._count + n)
+        if n == 0:
+            return
+        cap = self.capacity
+        if n > cap:
+            rows, n = rows[-cap:], cap
+        start = self._next
+        end = start + n
+        if end <= cap:
+            self._data[start:end] = rows
+        else:
+            first = cap - start
+            self._data[start:] = rows[:first]
+            self._data[:n - first] = rows[first:]
+        self._next = end % cap
+        self._count = min(cap, self._count + n)
 
     def last_rows(self, n: int | None = None) -> np.ndarray:
         """The newest ``n`` rows (all if None), oldest first, as a copy."""

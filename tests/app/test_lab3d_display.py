@@ -137,3 +137,25 @@ def test_each_pass_sends_each_view_one_frame():
     finally:
         probe.close()
         slow_rig.stop()
+
+
+def test_orientation_goes_through_viser_s_own_queue_with_this_viser():
+    from app.viewer.scene import _orientation_queue, lean_quat, set_orientation
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        node = server.scene.add_frame("/probe", show_axes=False)
+        # The fast path is taken (a viser whose internals moved would fall back, and
+        # this test says so).
+        assert _orientation_queue(node) is not None
+        probe = Probe(server.get_port())
+        try:
+            probe.wait_for(lambda _: "/probe" in probe.node_names())
+            set_orientation(node, lean_quat(3.0))
+            assert node.wxyz == pytest.approx(lean_quat(3.0))
+            probe.wait_for(lambda _: (lean := probe.lean_deg("/probe")) is not None
+                           and abs(lean - 3.0) < 1e-6, timeout=3.0)
+        finally:
+            probe.close()
+    finally:
+        server.stop()
