@@ -1,5 +1,6 @@
 """Request and answer bodies of the HTTP API, all strict: a JSON number where a number
-is asked (``true`` or ``"1.5"`` is a 422, never coerced), no unknown keys, no NaN.
+is asked (``true`` or ``"1.5"`` is a 422, never coerced), an integer where an integer is
+asked (``2.0`` is one, as JSON Schema has it; ``2.5`` is a 422), no unknown keys, no NaN.
 
 The actions' bounds are the core's (``app.core.actions``); these add strictness only.
 """

@@ -374,7 +374,7 @@ def test_sign_in_is_rate_limited(server_factory):
     ("/api/params", {"controller": {"kp_nm_rad": "1.5"}}),
     ("/api/params", {"controller": {"kp_nm_rad": True}}),
     ("/api/speed", {"speed": "1"}),
-    ("/api/step", {"periods": 2.0}),
+    ("/api/step", {"periods": 2.5}),  # 2.0 is an integer, as JSON Schema has it
 ])
 def test_bodies_are_strictly_typed(shared_default, path, body):
     with httpx.Client(base_url=shared_default.url, timeout=10) as c:
