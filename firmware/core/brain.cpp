@@ -23,12 +23,12 @@ float LowPass::update(float x, float alpha) {
 }
 
 __attribute__((noinline)) void Recip::reset() {
-  d = __builtin_nanf("");
+  n = d = __builtin_nanf("");
   r = 0.0f;
 }
 
-__attribute__((noinline)) float Recip::of(float v) {
-  if (v != d) { d = v; r = 1.0f / v; }
+__attribute__((noinline)) float Recip::div(float num, float den) {
+  if (num != n || den != d) { n = num; d = den; r = num / den; }
   return r;
 }
 
@@ -36,6 +36,7 @@ void Pid::reset() {
   integral = derivative = prev = last_out = 0.0f;
   has_prev = saturated = false;
   filter_hz_ = filter_dt_ = filter_a_ = 0.0f;
+  i_max_.reset();
 }
 
 float Pid::update(float y, float y_rate, float feedforward, float dt, const float* v, float lim) {
@@ -57,7 +58,7 @@ float Pid::update(float y, float y_rate, float feedforward, float dt, const floa
     float grow = y * dt;
     bool pushing_out = saturated && ((grow > 0) == (last_out > 0));
     if (!pushing_out) integral += grow;
-    float i_max = v[P_CONTROLLER_INTEGRAL_LIMIT_NM] / ki;
+    float i_max = i_max_.div(v[P_CONTROLLER_INTEGRAL_LIMIT_NM], ki);
     if (integral > i_max) integral = i_max;
     if (integral < -i_max) integral = -i_max;
   } else {
@@ -151,7 +152,7 @@ BridgeCommand Brain::drive(float torque, float wheel_speed) {
   float ahead = 2.0f * wheel_speed - drive_prev_speed_;
   drive_prev_speed_ = wheel_speed;
   float volts = torque * r * inv_[INV_KT].of(kt) + ke * ahead;
-  float max_duty = v_[P_CONTROLLER_OUTPUT_LIMIT_PCT] / 100.0f;
+  float max_duty = inv_[MAX_DUTY].div(v_[P_CONTROLLER_OUTPUT_LIMIT_PCT], 100.0f);
   float duty = supply > 0.0f ? fabsf(volts) * inv_[INV_SUPPLY].of(supply) : 0.0f;
   if (duty > max_duty) duty = max_duty;
   uint8_t pwm = (uint8_t)lroundf(duty * 255.0f);
@@ -160,15 +161,15 @@ BridgeCommand Brain::drive(float torque, float wheel_speed) {
 }
 
 BridgeCommand Brain::update(const RawSample& s, float dt) {
-  float gyro[3];
+  float gyro[1];  // the roll axis (x) alone: the estimators use no other
   bool nominal = (uint8_t)v_[P_ESTIMATOR_ACCEL_CALIBRATION] == ESTIMATOR_ACCEL_CALIBRATION_NOMINAL;
   for (uint8_t i = 0; i < 3; ++i) {
     // factory: the six-position values in EEPROM; nominal: 256 counts/g, no bias.
     float sens = nominal ? kAccelLsbPerG : cal.accel_sensitivity[i];
     float bias = nominal ? 0.0f : cal.accel_bias[i];
     accel_g[i] = ((float)s.accel[i] - bias) * inv_[INV_SENS + i].of(sens);
-    gyro[i] = ((float)s.gyro[i] - cal.gyro_bias[i]) * kGyroRadPerDigit;
   }
+  gyro[0] = ((float)s.gyro[0] - cal.gyro_bias[0]) * kGyroRadPerDigit;
   lean_rad = estimate(accel_g, gyro, dt);
   lean_rate_rad_s = gyro[0];
 

@@ -32,13 +32,15 @@ struct Calibration {
   void set_nominal();
 };
 
-// A quotient by a value that seldom changes (a parameter, a calibration): the division
-// (~500 cycles on the AVR, which has no divide instruction) is done again only when the
-// value changes; otherwise a multiply. n / d becomes n * r.of(d).
+// A quotient of values that seldom change (a parameter, a calibration): the division
+// (~500 cycles on the AVR, which has no divide instruction) is done again only when one of
+// them changes. of(d) is 1/d (n / d becomes n * r.of(d)); div(n, d) is n/d itself, the
+// same float as the division.
 struct Recip {
-  float d, r;
-  void reset();  // the first of() divides
-  float of(float v);
+  float n, d, r;
+  void reset();  // the first of() or div() divides
+  float div(float num, float den);
+  float of(float den) { return div(1.0f, den); }
 };
 
 // y = a*x + (1-a)*y_prev; the first sample passes straight through.
@@ -53,6 +55,7 @@ struct Pid {
   float integral, derivative, prev, last_out;
   bool has_prev, saturated;
   float filter_hz_, filter_dt_, filter_a_;  // the D filter's coefficient, kept
+  Recip i_max_;  // integral_limit / ki
   void reset();
   // D on the measured rate y_rate (the gyro), low-passed; feedforward joins before the clamp.
   float update(float y, float y_rate, float feedforward, float dt, const float* values,
@@ -91,8 +94,9 @@ class Brain {
   bool have_lean_, have_count_;
   int32_t prev_count_;
   float drive_prev_speed_;  // the speed drive() was last given
-  enum { INV_SENS = 0, INV_KT = 3, INV_SUPPLY = 4, INV_CPR_DT = 5, N_INV = 6 };
-  Recip inv_[N_INV];  // 1/sensitivity x, y, z; 1/k_t; 1/supply; 1/(counts_per_rev·dt)
+  enum { INV_SENS = 0, INV_KT = 3, INV_SUPPLY = 4, INV_CPR_DT = 5, MAX_DUTY = 6, N_INV = 7 };
+  // 1/sensitivity x, y, z; 1/k_t; 1/supply; 1/(counts_per_rev·dt); output_limit_pct / 100
+  Recip inv_[N_INV];
   uint8_t est_kind_, ctl_kind_;
   Pid pid_;
   TiltCutoff cut_;

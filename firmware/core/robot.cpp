@@ -44,7 +44,10 @@ void Robot::begin_line(const char* verb, uint16_t seq) {
 }
 
 void Robot::add(const char* s) {
-  while (*s && tx_len_ < kMaxLine - 6) tx_[tx_len_++] = *s++;
+  uint8_t n = tx_len_;  // kept in a register: the member is written once
+  char c;
+  while ((c = *s++) != 0 && n < kMaxLine - 6) tx_[n++] = c;
+  tx_len_ = n;
 }
 
 void Robot::add_P(const char* s) {
@@ -316,7 +319,8 @@ void Robot::begin() {
   wdt_tripped_ = false;
   pass_cmd_ = BridgeCommand{0, 0, 0};
   cycle_ = 0;
-  tel_every_ = 0;
+  tel_every_ = tel_phase_ = 0;
+  heard_ = tel_late_ = false;
   was_armed_ = true;
   cal_kind_ = 0;
   acc_have_ = 0;
@@ -385,6 +389,7 @@ void Robot::feed(uint8_t c, uint32_t now_ms) {
   rx_len_ = 0;
   if (n && rx_[n - 1] == '\r') --n;
   if (n == 0) return;
+  heard_ = true;
   handle_line(rx_, n, now_ms);
 }
 
@@ -618,6 +623,8 @@ void Robot::handle(uint16_t seq, uint8_t v, char* verb, char** args, uint8_t nar
       return;
     }
     tel_every_ = rate == 0 ? 0 : (uint8_t)lroundf((float)BIKELAB_RATE_HZ / rate);
+    tel_phase_ = tel_every_ ? (uint8_t)(cycle_ % tel_every_) : 0;  // due when cycle % every == 0
+    tel_late_ = false;
     open_P("ACK", seq, PSTR("TEL"));
     word_num(tel_every_ ? (float)BIKELAB_RATE_HZ / (float)tel_every_ : 0.0f);
     end_line();
@@ -779,6 +786,18 @@ BridgeCommand Robot::tick(const RawSample& s, uint32_t now_ms) {
   else if (mode == MODE_PASS) cmd = pass_cmd_;
   else cmd = own;
 
+  // A TEL line is due when cycle % every == 0 (tel_phase_ counts it without a division).
+  // In a period that has already handled a host line (a heartbeat's answer, say) it waits
+  // for the next one, so that the two never share a period's cycles; it then carries that
+  // period's number and values.
+  bool tel_due = false;
+  if (tel_every_) {
+    if (++tel_phase_ >= tel_every_) tel_phase_ = 0;
+    tel_due = tel_phase_ == 0 || tel_late_;
+    tel_late_ = tel_due && heard_ && !tel_late_;
+    if (tel_late_) tel_due = false;
+  }
+  heard_ = false;
   if (mode == MODE_PASS) {
     begin_line("RAW", cycle_);
     for (uint8_t k = 0; k < 3; ++k) { word_int(s.accel[k]); }
@@ -788,7 +807,7 @@ BridgeCommand Robot::tick(const RawSample& s, uint32_t now_ms) {
     word_int(cmd.in1); word_int(cmd.in2); word_int(cmd.pwm);
     word_int((armed ? 1 : 0) | (wdt_tripped_ ? 2 : 0));
     end_line();
-  } else if (tel_every_ && cycle_ % tel_every_ == 0) {
+  } else if (tel_due) {
     begin_line("TEL", cycle_);
     word_int((int32_t)now_ms);
     word_num(brain.lean_rad * 57.2957795f);

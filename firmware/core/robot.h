@@ -134,7 +134,8 @@ class Robot {
   Answer* recording_;  // where end_line keeps the answer being sent
   BridgeCommand pass_cmd_;
   uint16_t cycle_;
-  uint8_t tel_every_;
+  uint8_t tel_every_, tel_phase_;  // TEL every tel_every_ periods; cycle_ % tel_every_
+  bool heard_, tel_late_;  // a host line handled since the last period; a TEL line waiting
   bool was_armed_;
 
   // Calibration in progress: 0 none, 1 gyro, 2 accel position.

@@ -1,6 +1,7 @@
 #include "wire.h"
 
 #include <math.h>
+#include <string.h>
 #ifdef __AVR__
 #include <util/crc16.h>
 #endif
@@ -62,20 +63,62 @@ static double pow10i(int e) {
   return neg ? 1.0 / r : r;
 }
 
+// |v| as 6 significant digits m (100000..999999) and the decimal exponent e of the first:
+// |v| ~ m·10^(e-5), rounded half to even as C's printf does. Exact, in integers, from 1e-4
+// to 1e6 (where %.6g writes no exponent): v = M·2^-s, so |v|·10^p = M·10^p / 2^s, a
+// product of at most 54 bits. False outside that range.
+static bool six_digits(float v, uint32_t* m_out, int* e_out) {
+  uint32_t bits;
+  memcpy(&bits, &v, 4);
+  uint8_t be = (uint8_t)(bits >> 23);  // the sign bit shifted out by the cast
+  uint32_t mant = (bits & 0x7FFFFFUL) | 0x800000UL;
+  int s = 150 - be;                                   // |v| = mant / 2^s
+  int e = (int)(((int32_t)(23 - s) * 1233) >> 12);    // floor(log2|v|·log10 2), at most one low
+  for (uint8_t tries = 0; tries < 3; ++tries) {
+    int p = 5 - e;
+    if (p < 0 || p > 9) return false;
+    union { uint64_t w; uint8_t b[12]; } n;
+    n.w = (uint64_t)mant * kPow10[9 - p];
+    n.b[8] = n.b[9] = n.b[10] = n.b[11] = 0;
+    // n / 2^(s-1) (the quotient and its half bit) by bytes, then bits: s is 4..53 here
+    uint8_t s1 = (uint8_t)(s - 1), k = (uint8_t)(s1 >> 3), sh = (uint8_t)(s1 & 7);
+    uint8_t sticky = 0;  // any bit below the half bit
+    for (uint8_t i = 0; i < k; ++i) sticky |= n.b[i];
+    uint32_t w;
+    memcpy(&w, n.b + k, 4);
+    if (w & ((1UL << sh) - 1)) sticky = 1;
+    w >>= sh;
+    uint32_t m = w >> 1;
+    if (m >= 1000000UL) { ++e; continue; }             // e was one too small
+    if ((w & 1) && (sticky || (m & 1))) ++m;           // round half to even
+    if (m < 100000UL) { --e; continue; }                // one too large
+    if (m == 1000000UL) { m = 100000UL; ++e; }          // 999999.5 and up: the next decade
+    *m_out = m;
+    *e_out = e;
+    return true;
+  }
+  return false;
+}
+
 uint8_t format_num(char* out, float value) {
   double v = value;
   uint8_t len = 0;
   if (v == 0.0 || !(v == v)) { out[0] = '0'; out[1] = 0; return 1; }
   if (v < 0) { out[len++] = '-'; v = -v; }
-  // floor(log10(v)) by scaling a copy (log10 costs ~3,000 cycles on the AVR); near a
-  // power of ten it may be one off, which the two corrections below absorb.
   int e = 0;
-  for (float t = (float)v; t >= 10.0f && e < 40; t *= 0.1f) ++e;
-  for (float t = (float)v; t < 1.0f && e > -46; t *= 10.0f) --e;
-  double scaled = v * pow10i(5 - e);
-  uint32_t m = (uint32_t)(scaled + 0.5);
-  if (m >= 1000000UL) { m = (m + 5) / 10; ++e; }
-  if (m < 100000UL) { m = (uint32_t)(v * pow10i(6 - e) + 0.5); --e; }
+  uint32_t m;
+  if (!six_digits(value, &m, &e)) {
+    // Outside six_digits' range, in floating point: floor(log10(v)) by scaling a copy
+    // (log10 costs ~3,000 cycles on the AVR); near a power of ten it may be one off, which
+    // the two corrections below absorb.
+    e = 0;
+    for (float t = (float)v; t >= 10.0f && e < 40; t *= 0.1f) ++e;
+    for (float t = (float)v; t < 1.0f && e > -46; t *= 10.0f) --e;
+    double scaled = v * pow10i(5 - e);
+    m = (uint32_t)(scaled + 0.5);
+    if (m >= 1000000UL) { m = (m + 5) / 10; ++e; }
+    if (m < 100000UL) { m = (uint32_t)(v * pow10i(6 - e) + 0.5); --e; }
+  }
   char d[6];
   digits(d, m, 6);
   int8_t last = 5;
