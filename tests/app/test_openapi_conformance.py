@@ -82,7 +82,7 @@ def test_schemathesis_finds_nothing(server, tmp_path):
            "--header", f"Authorization: Bearer {TOKEN}", "--no-color",
            "--report", "har", "--report-har-path", str(har), "--request-timeout", "30"]
     t0 = time.monotonic()
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=1100)
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=1100, cwd=tmp_path)
     elapsed = time.monotonic() - t0
     out = done.stdout + done.stderr
     generated = re.search(r"(\d+) generated", out)
