@@ -7,7 +7,8 @@
   any WebSocket whose ``Origin`` is not this server's own scheme and host is refused:
   403, or close 1008 with the reason. Requests with no ``Origin`` are not from a page.
 - **Sockets per client address**, at most ``max_sockets_per_client``: close 1013.
-- **Refusals are slowed per address**: the first few WebSockets refused here in ten seconds
+- **Refusals are slowed per address**: the first few WebSockets refused (here, or by a route
+  through ``refuse_socket_after_connect``) in ten seconds
   are closed at once; after that each refusal waits (half a second more per refusal, at
   most five seconds) before it is answered, so a script that reconnects in a loop costs the
   server a few handshakes a second, not hundreds. A waiting refusal costs no CPU.
@@ -227,6 +228,7 @@ class Guard:
             await self.sockets.hold_refusal(address)
             await refuse_socket(scope, receive, send, *refusal)
             return
+        scope.setdefault("state", {})["socket_counter"] = self.sockets  # for routes' refusals
         try:
             await self.app(scope, receive, send)
         finally:
@@ -303,7 +305,11 @@ def seat_cookie(secret: str, max_age_s: int) -> bytes:
 
 
 async def refuse_socket_after_connect(websocket: Any, code: int, reason: str) -> None:
-    """The same as ``refuse_socket``, for a route holding a Starlette WebSocket."""
+    """The same as ``refuse_socket``, for a route holding a Starlette WebSocket; slowed per
+    address as the wall's own refusals are."""
+    counter = websocket.scope.get("state", {}).get("socket_counter")
+    if isinstance(counter, SocketCounter):
+        await counter.hold_refusal((websocket.scope.get("client") or ("?", 0))[0])
     await websocket.accept(
         subprotocol=first_subprotocol(websocket.headers.get("sec-websocket-protocol")))
     await websocket.close(code=code, reason=reason[:120])

@@ -290,6 +290,17 @@ def test_a_client_reconnecting_in_a_loop_gets_its_refusals_late(server_factory):
         s.close()
 
 
+def test_a_route_refusing_a_relay_in_a_loop_is_slowed_too(server_factory):
+    srv = server_factory(mode="per_student", token=TOKEN, trust_loopback=False)
+    waits = []
+    for _ in range(REFUSALS_FREE + 1):
+        t0 = time.monotonic()
+        code, reason = close_of(open_socket(srv, "/lab"))  # no seat cookie
+        waits.append(time.monotonic() - t0)
+        assert code == 1008 and "seat" in reason
+    assert max(waits[:REFUSALS_FREE]) < 0.4 and waits[REFUSALS_FREE] >= 0.45
+
+
 # ---- 8. Size limits -----------------------------------------------------------------------------
 def test_large_bodies_are_refused_unread(shared_default):
     big = b'{"controller": {"kp_nm_rad": 1.0, "x": "' + b"a" * (8 * 1024 * 1024) + b'"}}'
