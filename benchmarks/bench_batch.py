@@ -16,9 +16,12 @@ lines) are taken over S seconds, then again over S seconds while the lab's map s
 back to back.
 
 With ``--agree N``: an N × N (Kp, Kd) grid (0–6 N·m/rad, 0–0.6 N·m·s/rad; 3° start,
-0.03 N·s at 1 s, 5 s) through the batch simulator and through the scalar path with noise
-seeds 0, 1 and 2: the stands/falls agreement (target ≥ 97%), the fall times within 2%
-where both fall, and the same figures for the scalar path against itself.
+0.03 N·s at 1 s, 5 s) through ``bikelab simulate``'s path (seed 0) and through the batch
+simulator with the schema's sensors on the same seed (``--sensors noisy --seed 0``: the
+same noise draws, so the same runs): the stands/falls agreement (target ≥ 97%) and the
+fall times within 2% where both fall (target: all). For scale, the same figures for the
+batch on another seed and with ideal sensors, and for simulate against itself on
+another seed.
 """
 
 from __future__ import annotations
@@ -102,9 +105,8 @@ def agreement(n: int) -> None:
     ps = grid_params(LabParams(), Axis.parse(f"controller.kp_nm_rad=0:6:{n}"),
                      Axis.parse(f"controller.kd_nm_s_rad=0:0.6:{n}"))
     push = [(1.0, 0.03)]
-    batch = {s: run_batch(ps, 5.0, 3.0, push, sensors=s) for s in ("ideal", "noisy")}
     fall = {}
-    for seed in (0, 1, 2):
+    for seed in (0, 1):
         out = []
         for p in ps:
             r = run(SimBike(p, seed, 3.0), 5.0, push)
@@ -112,27 +114,23 @@ def agreement(n: int) -> None:
         fall[seed] = np.array(out)
     t0 = fall[0]
     stands0 = np.isnan(t0)
-    all_fall = np.all([~np.isnan(f) for f in fall.values()], axis=0)
-    stack = np.vstack(list(fall.values()))[:, all_fall]
-    robust = np.zeros(len(ps), dtype=bool)
-    robust[all_fall] = stack.max(axis=0) - stack.min(axis=0) <= 0.01 * t0[all_fall]
-    print(f"{n} × {n} grid, {len(ps)} cells; the scalar path stands on {stands0.sum()}")
-    for seed in (1, 2):
-        same = np.mean(np.isnan(fall[seed]) == stands0)
-        both = ~np.isnan(fall[seed]) & ~stands0
-        within = np.mean(np.abs(fall[seed][both] - t0[both]) <= 0.02 * t0[both])
-        print(f"scalar seed {seed} against seed 0: verdict {same:.2%}, fall times within 2% "
-              f"on {within:.0%} of {both.sum()} cells")
-    for name, m in batch.items():
-        bt = m["fall_time_s"]
-        same = np.mean(np.isnan(bt) == stands0)
-        both = ~np.isnan(bt) & ~stands0
-        rel = np.abs(bt - t0) / t0
-        ok = robust & both
-        print(f"batch ({name}) against seed 0: verdict {same:.2%} (target >= 97%); fall times "
-              f"within 2% on {np.mean(rel[both] <= 0.02):.0%} of {both.sum()} cells; on the "
-              f"{ok.sum()} cells whose scalar fall time is within 1% over seeds 0-2: "
-              f"{np.sum(rel[ok] <= 0.02)} within 2% (max {np.max(rel[ok]) if ok.any() else 0:.1%})")
+    print(f"{n} × {n} grid, {len(ps)} cells; bikelab simulate (seed 0) stands on {stands0.sum()}, "
+          f"falls on {(~stands0).sum()}")
+
+    def compare(name: str, other: np.ndarray, target: str = "") -> None:
+        same = np.mean(np.isnan(other) == stands0)
+        both = ~np.isnan(other) & ~stands0
+        rel = np.abs(other[both] - t0[both]) / t0[both]
+        print(f"{name}: verdict {same:.2%}{target}; fall times within 2% on "
+              f"{np.mean(rel <= 0.02):.1%} of the {both.sum()} cells where both fall "
+              f"(in the same control period on {np.sum(rel < 1e-9)}, largest difference "
+              f"{rel.max() if both.any() else 0:.2%})")
+
+    for sensors, seed in (("noisy", 0), ("noisy", 1), ("ideal", 0)):
+        m = run_batch(ps, 5.0, 3.0, push, sensors=sensors, seed=seed)
+        compare(f"batch --sensors {sensors} --seed {seed} against simulate --seed 0",
+                m["fall_time_s"], " (target >= 97%)" if seed == 0 and sensors == "noisy" else "")
+    compare("simulate --seed 1 against simulate --seed 0", fall[1])
 
 
 def loop_while_maps(seconds: float) -> None:

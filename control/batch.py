@@ -163,6 +163,7 @@ class BatchBrain:
         n = self.n
         self.started = False
         self.lean_rad = np.zeros(n)
+        self.acc_x = np.zeros(n)
         self.acc_y = np.zeros(n)
         self.acc_z = np.zeros(n)
         self.derivative = np.zeros(n)
@@ -178,16 +179,19 @@ class BatchBrain:
 
     # -- pieces of the loop -------------------------------------------------------------
 
-    def _estimate(self, lean_true, acc_y, acc_z, gyro, dt: float) -> np.ndarray:
+    def _estimate(self, lean_true, acc_x, acc_y, acc_z, gyro, dt: float) -> np.ndarray:
         kind = self.config.estimator
         if kind == "true":
             return np.asarray(lean_true, dtype=float)
         if not self.started:
+            self.acc_x = np.array(acc_x, dtype=float)
             self.acc_y, self.acc_z = np.array(acc_y, dtype=float), np.array(acc_z, dtype=float)
         else:
             a = self.acc_alpha
-            self.acc_y = a * acc_y + (1.0 - a) * self.acc_y
-            self.acc_z = a * acc_z + (1.0 - a) * self.acc_z
+            b = 1.0 - a
+            self.acc_x = a * acc_x + b * self.acc_x
+            self.acc_y = a * acc_y + b * self.acc_y
+            self.acc_z = a * acc_z + b * self.acc_z
         acc_angle = np.arctan2(self.acc_y, self.acc_z)
         if kind == "gravity":
             return acc_angle
@@ -196,7 +200,7 @@ class BatchBrain:
         predicted = self.lean_rad + gyro * dt
         if kind == "gyro":
             return predicted
-        norm = np.sqrt(self.acc_y**2 + self.acc_z**2)
+        norm = np.sqrt(self.acc_x**2 + self.acc_y**2 + self.acc_z**2)
         trusted = np.abs(norm - 1.0) <= self.window
         a = self.alpha
         return np.where(trusted, a * predicted + (1.0 - a) * acc_angle, predicted)
@@ -254,11 +258,12 @@ class BatchBrain:
 
     # -- one pass -----------------------------------------------------------------------
 
-    def update(self, lean_true, acc_y, acc_z, gyro, encoder_count, dt: float
+    def update(self, lean_true, acc_y, acc_z, gyro, encoder_count, dt: float, acc_x=0.0
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Readings in, (in1, in2, pwm) arrays out."""
+        """Readings in, (in1, in2, pwm) arrays out. ``acc_x`` (g, along the roll axis)
+        enters only the accelerometer's |a| for the trust window, as in the scalar filter."""
         c = self.config
-        self.lean_rad = self._estimate(lean_true, acc_y, acc_z, gyro, dt)
+        self.lean_rad = self._estimate(lean_true, acc_x, acc_y, acc_z, gyro, dt)
         count = np.asarray(encoder_count, dtype=float)
         raw = (count - self.prev_count) * (2.0 * math.pi / self.cpr) / dt if self.started \
             else np.zeros(self.n)

@@ -12,9 +12,28 @@ Model (docs/physics.md; the same equations as sim/reference.py)
 
     τ is the motor's net torque on the wheel (the frame gets −τ), F a push's horizontal
     force at height h (positive to the left, i.e. toward +lean).
-    Stepping copies pymunk's order at the same dt: positions first from the velocities of
-    the step before, then the velocities from the forces at the new position, with the
-    motor's torque taken from the relative wheel speed before the step.
+
+Stepping: pymunk's step, in reduced coordinates
+    pymunk moves each body's centre of mass along its velocity, then solves the two pivot
+    joints for the velocities at the new angle, with each joint's position error
+    corrected by its error bias (a share β = 1 − bias^dt of the error a step). Solved
+    exactly (its 30 iterations converge), that step is, with θ_k, ω_k the frame's angle
+    and rate, u = (−sin θ, cos θ) its up direction, K = 1 − I_com/J_p the share of J_p
+    that is masses orbiting the contact line and β the share of the error corrected:
+
+        θ_(k+1) = θ_k + ω_k·dt                       (and the wheel's angle likewise)
+        E_(k+1) = (1 − β)·E_k + ω_k·dt·(ẑ×u_k) − (u_(k+1) − u_k)
+        ω_(k+1) = ω_k − K·ω_k·(1 − cos Δθ) − K·(β/dt)·(ẑ×u_(k+1))·(E_(k+1) − E_k)
+                  + (m·g·l·sin θ_(k+1) − τ + push)·dt/J_p
+
+    E is the joints' position error per metre from the contact line (the chord a centre
+    of mass moves along against the arc; it is the same vector for both joints, scaled by
+    their heights), the second term the orbiting momentum met at the new angle, the third
+    the error's correction. Without these two the step would be the textbook
+    semi-implicit Euler, and a growing oscillation would leave pymunk's path in a few
+    hundred steps; with them the two agree to round-off (tests/sim/test_batch.py).
+    The torque is taken from the relative wheel speed before the step, as the scalar
+    plant's motor is.
 
 The motor and bridge (``bridge_torque``, the one place the law lives)
     | bridge state       | pins                 | current i                        |
@@ -39,13 +58,22 @@ State (arrays of shape (N,))
     ``wheel_speed_rad_s`` (φ̇) and the sensors' inputs are properties.
 
 Start and end
-    Each bike starts at rest at its own lean. A bike whose |θ| reaches its fall angle
-    (the chassis corner on the ground, ``BikeParams.fall_lean_deg``) lies there: its
-    state is frozen at that angle from then on.
+    Each bike starts at rest at its own lean. A bike is down in the step its chassis's
+    lower corner touches the ground (the corner where pymunk has it: the joints' error
+    lifts the frame by E·h, so this is at or a little past ``BikeParams.fall_lean_deg``);
+    it then lies at the fall angle, its state frozen from then on.
 
 Pushes
     As sim/bike.py: an impulse J at height h spread as a constant force J/(n·dt) over n
-    physics steps, the force's lever arm h·cos θ taken at the start of each step.
+    physics steps, applied to the frame at the start of each step (its moment about the
+    centre of mass, where the joint's error has it, and the force carried to the contact
+    line at the new angle).
+
+Sensors
+    ``BatchImu`` is sim/imu.py's accelerometer and gyro in raw counts for N bikes, and
+    ``NormalStream`` its noise: with a generator seeded as the scalar plant's, each
+    reading gets the same numbers ``bikelab simulate`` draws for it. ``latch_times`` is
+    the plant's schedule of readings within the physics steps.
 """
 
 from __future__ import annotations
@@ -56,9 +84,21 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from sim.imu import (
+    ACCEL_MAX,
+    ACCEL_MIN,
+    ACCEL_NOMINAL_LSB_PER_G,
+    GYRO_MAX,
+    GYRO_MIN,
+    GYRO_NOMINAL_DPS_PER_LSB,
+)
 from sim.params import G_M_S2, BikeParams, MotorParams, PhysicsParams, SensorParams
 
 PWM_MAX = 255
+# pymunk's joints remove this fraction of their position error per second (Chipmunk's
+# default error bias, (1 − 0.1)^60 in single precision); sim/bike.py keeps the default.
+JOINT_ERROR_BIAS = 0.0017970074436457143
+FALL_TEST_MARGIN_RAD = 0.01
 
 
 @dataclass(frozen=True)
@@ -66,10 +106,14 @@ class BatchBody:
     """Per-bike constants, each an array of shape (N,), derived from the body's sections."""
 
     pivot_inertia_kgm2: np.ndarray
+    orbit_fraction: np.ndarray  # share of J_p from masses orbiting the contact line
+    body_com_height_m: np.ndarray
     gravity_moment_nm: np.ndarray
     wheel_spin_inertia_kgm2: np.ndarray
     fall_lean_rad: np.ndarray
     push_height_m: np.ndarray
+    chassis_half_width_m: np.ndarray  # the chassis's lower corners, from the contact line
+    chassis_bottom_m: np.ndarray
     imu_height_m: np.ndarray
     imu_offset_rad: np.ndarray
     k_t_nm_a: np.ndarray
@@ -91,10 +135,14 @@ class BatchBody:
 
         return cls(
             pivot_inertia_kgm2=col(b.pivot_inertia_kgm2 for b in bikes),
+            orbit_fraction=col(1.0 - b.body_inertia_com_kgm2 / b.pivot_inertia_kgm2 for b in bikes),
+            body_com_height_m=col(b.body_com_height_m for b in bikes),
             gravity_moment_nm=col(b.gravity_moment_nm for b in bikes),
             wheel_spin_inertia_kgm2=col(b.wheel_spin_inertia_kgm2 for b in bikes),
             fall_lean_rad=col(math.radians(b.fall_lean_deg) for b in bikes),
             push_height_m=col(b.wheel_axle_height_m for b in bikes),
+            chassis_half_width_m=col(0.5 * b.chassis_width_m for b in bikes),
+            chassis_bottom_m=col(b.road_wheel_radius_m for b in bikes),
             imu_height_m=col(b.imu_height_m for b in bikes),
             imu_offset_rad=col(math.radians(b.imu_offset_deg) for b in bikes),
             k_t_nm_a=col(m.k_t_nm_a for m in motors),
@@ -137,37 +185,113 @@ def bridge_torque(in1: np.ndarray, in2: np.ndarray, pwm: np.ndarray, rel_speed_r
     return torque, current
 
 
-@dataclass
-class SensorNoise:
-    """Noise and bias on what the brain reads, in SI (per bike arrays or scalars).
+NOISE_BLOCK = 4095  # sim/imu.py's generator call: this many standard normals at a time
 
-    The accelerometer's y and z (g) and the gyro's x (rad/s) get white noise of these
-    standard deviations, and fixed biases; ``accel_lsb_per_g`` > 0 quantises the
-    accelerometer to whole counts as the ADXL345 does; the gyro reads ``gyro_scale``
-    times the true rate.
+
+class NormalStream:
+    """Standard normals drawn as sim/imu.py's Gy80 draws them, handed out three at a time.
+
+    The scalar IMU takes one (x, y, z) triple from its generator for every reading it
+    latches (accelerometer, gyro and magnetometer alike) and draws them in blocks of
+    ``NOISE_BLOCK`` when its block runs out. Drawn here from a generator in the same state,
+    with the same calls, the triples are the same numbers in the same order; any other
+    use of the generator between blocks (the boot's seed for the factory calibration)
+    must then come at the same point.
     """
 
-    accel_sigma_g: float = 0.0
-    gyro_sigma_rad_s: float = 0.0
-    accel_bias_g: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    gyro_bias_rad_s: float = 0.0
-    accel_lsb_per_g: float = 0.0
-    gyro_scale: float = 1.0
+    def __init__(self, rng: np.random.Generator) -> None:
+        self.rng = rng
+        self._buf = np.empty((0, 3))
+        self._i = 0
 
-    @classmethod
-    def from_schema(cls, sensors: SensorParams, nominal_accel: bool) -> SensorNoise:
-        """The schema's noise densities at the chips' data rates; the accelerometer's bias
-        stays only when the brain assumes nominal calibration (no factory values)."""
-        a, g = sensors.accel, sensors.gyro
-        bias = (a.bias.x / 1000, a.bias.y / 1000, a.bias.z / 1000) if nominal_accel else (0, 0, 0)
-        return cls(
-            accel_sigma_g=a.noise_ug_rthz * 1e-6 * math.sqrt(a.odr_hz / 2),
-            gyro_sigma_rad_s=math.radians(g.noise_dps_rthz * math.sqrt(g.odr_hz / 2)),
-            accel_bias_g=bias,
-            gyro_bias_rad_s=0.0,  # measured at boot and removed, as the brain does
-            accel_lsb_per_g=256.0,
-            gyro_scale=1.0 + g.scale_error.x / 100,  # no calibration corrects it
-        )
+    def next3(self) -> np.ndarray:
+        """The next triple, shape (3,)."""
+        if self._i >= self._buf.shape[0]:
+            self._buf = self.rng.standard_normal(NOISE_BLOCK).reshape(-1, 3)
+            self._i = 0
+        v = self._buf[self._i]
+        self._i += 1
+        return v
+
+    def take(self, count: int) -> np.ndarray:
+        """The next ``count`` triples, shape (count, 3)."""
+        return np.array([self.next3() for _ in range(count)]).reshape(count, 3)
+
+
+class BatchImu:
+    """The registers the brain reads, for N bikes: sim/imu.py's ADXL345 (x, y, z) and
+    L3G4200D (x) as raw counts, with each bike's bias, scale error, white noise,
+    rounding to whole counts and saturation, the same expressions as ``Gy80``.
+
+    A reading's noise is a triple from a ``NormalStream`` (shape (3,), the same for every
+    bike, as N scalar runs with one seed draw) or an array of shape (3, N).
+    """
+
+    def __init__(self, sensors: Sequence[SensorParams]) -> None:
+        def col(values) -> np.ndarray:
+            return np.array(list(values), dtype=float)
+
+        lsb = ACCEL_NOMINAL_LSB_PER_G
+        self.a_scale = [col(lsb / G_M_S2 * (1 + getattr(s.accel.scale_error, k) / 100) for s in sensors)
+                        for k in "xyz"]
+        self.a_bias = [col(getattr(s.accel.bias, k) / 1000 * lsb for s in sensors) for k in "xyz"]
+        self.a_sd = col(s.accel.noise_ug_rthz * 1e-6 * math.sqrt(s.accel.odr_hz / 2) * lsb
+                        for s in sensors)
+        dps = GYRO_NOMINAL_DPS_PER_LSB
+        self.g_scale = col(math.degrees(1.0) / dps * (1 + s.gyro.scale_error.x / 100) for s in sensors)
+        self.g_bias = col(s.gyro.bias.x / dps for s in sensors)
+        self.g_sd = col(s.gyro.noise_dps_rthz * math.sqrt(s.gyro.odr_hz / 2) / dps for s in sensors)
+        n = len(sensors)
+        self.accel = (np.zeros(n), np.zeros(n), np.zeros(n))
+        self.gyro_x = np.zeros(n)
+
+    def sample_accel(self, world: BatchWorld, noise: np.ndarray) -> None:
+        """The accelerometer latches a reading of each bike's motion now."""
+        _, fy, fz = world.specific_force_m_s2()
+        sc, bi, sd = self.a_scale, self.a_bias, self.a_sd
+        x = np.round(bi[0] + sd * noise[0])
+        y = np.round(fy * sc[1] + bi[1] + sd * noise[1])
+        z = np.round(fz * sc[2] + bi[2] + sd * noise[2])
+        self.accel = tuple(np.clip(v, ACCEL_MIN, ACCEL_MAX) for v in (x, y, z))
+
+    def sample_gyro(self, rate_rad_s: np.ndarray, noise: np.ndarray) -> None:
+        """The gyro latches a reading of each frame's roll rate."""
+        x = np.round(rate_rad_s * self.g_scale + self.g_bias + self.g_sd * noise[0])
+        self.gyro_x = np.clip(x, GYRO_MIN, GYRO_MAX)
+
+    def still_gyro_x(self, noise: np.ndarray) -> np.ndarray:
+        """Gyro x readings with the bike held still, one per noise triple: shape
+        (len(noise), N) (the boot's gyro calibration)."""
+        x = np.round(0.0 * self.g_scale + self.g_bias + self.g_sd * noise[:, :1])
+        return np.clip(x, GYRO_MIN, GYRO_MAX)
+
+
+def latch_times(physics_rate_hz: float, sensor_odr_hz: Sequence[float], steps_per_period: int,
+                periods: int) -> list[list[tuple[int, list[int]]]]:
+    """When each sensor latches, on sim/plant.py's schedule: every sensor at t = 0, then
+    after the first physics step at or past each of its due times (due times step by
+    1/ODR; time as the plant counts it, the period's start plus the steps into it). Per
+    control period, the (step 1..``steps_per_period``, sensor indices in the order given)
+    of the steps after which some sensor latches."""
+    dt = 1.0 / physics_rate_hz
+    step_periods = [1.0 / f for f in sensor_odr_hz]
+    due = list(step_periods)  # each has latched at t = 0
+    out = []
+    for k in range(periods):
+        t0 = (k * steps_per_period) * dt
+        this = []
+        for j in range(1, steps_per_period + 1):
+            t = t0 + j * dt
+            if t + 1e-12 < min(due):
+                continue
+            now = []
+            for i, period in enumerate(step_periods):
+                if t + 1e-12 >= due[i]:
+                    now.append(i)
+                    due[i] += period
+            this.append((j, now))
+        out.append(this)
+    return out
 
 
 class BatchWorld:
@@ -194,6 +318,10 @@ class BatchWorld:
         # Constants of the step, unpacked once.
         self._inv_jp = 1.0 / body.pivot_inertia_kgm2
         self._inv_iw = 1.0 / body.wheel_spin_inertia_kgm2
+        # The joints' position error per unit length from the contact (see the module
+        # docstring), and the share of it corrected each step.
+        self._joint_error = (np.zeros(n), np.zeros(n))
+        self._joint_coef = 1.0 - JOINT_ERROR_BIAS ** self.dt
 
     @property
     def wheel_speed_rad_s(self) -> np.ndarray:
@@ -219,10 +347,10 @@ class BatchWorld:
         self._push_force = j / (n * self.dt)
         self._push_steps_left = n
 
-    def specific_force_g(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """What an ideal accelerometer on the board reads along its x, y, z (g), as
+    def specific_force_m_s2(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What an ideal accelerometer on the board feels along its x, y, z (m/s²), as
         sim/imu.py's ``specific_force_m_s2``: the mount point's motion plus gravity,
-        turned by the mounting offset."""
+        turned by the mounting offset, the lean's acceleration taken over the last step."""
         b = self.body
         h = b.imu_height_m
         th, w, acc = self.lean_rad, self.lean_rate_rad_s, self.lean_accel_rad_s2
@@ -231,7 +359,12 @@ class BatchWorld:
         ay = h * (-s * acc - c * w * w) + G_M_S2
         psi = th + b.imu_offset_rad
         sp, cp = np.sin(psi), np.cos(psi)
-        return (np.zeros_like(th), (ax * cp + ay * sp) / G_M_S2, (-ax * sp + ay * cp) / G_M_S2)
+        return (np.zeros_like(th), ax * cp + ay * sp, -ax * sp + ay * cp)
+
+    def specific_force_g(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``specific_force_m_s2`` in g."""
+        x, y, z = self.specific_force_m_s2()
+        return (x, y / G_M_S2, z / G_M_S2)
 
     def advance(self, steps: int, in1: np.ndarray, in2: np.ndarray, pwm: np.ndarray) -> None:
         """Run ``steps`` physics steps with each bike's bridge pins held."""
@@ -244,12 +377,20 @@ class BatchWorld:
             tau1, _ = bridge_torque(in1, in2, pwm, np.ones(b.n), b)
             slope = tau0 - tau1
         standing = (~self.fallen).astype(float)
-        fall_at = np.where(self.fallen, np.inf, b.fall_lean_rad)
+        # The corner cannot touch before the fall angle less this (the joint's error
+        # only lifts the frame), so the exact test runs only near it.
+        fall_near = np.where(self.fallen, np.inf, b.fall_lean_rad - FALL_TEST_MARGIN_RAD)
+        com_h = b.body_com_height_m
         g_dt = b.gravity_moment_nm * self._inv_jp * dt  # Δθ̇ per step per unit sin θ
         jp_dt = self._inv_jp * dt
         iw_dt = self._inv_iw * dt
+        orbit = b.orbit_fraction
+        coef = self._joint_coef
+        orbit_k = orbit * (coef / dt)
         th, w, wa, phi = (self.lean_rad.copy(), self.lean_rate_rad_s.copy(),
                           self.wheel_abs_speed_rad_s.copy(), self.wheel_angle_rad.copy())
+        ex, ey = self._joint_error
+        s_old, c_old = np.sin(th), np.cos(th)
         w_old = w
         for _ in range(steps):
             rel = wa - w
@@ -257,23 +398,50 @@ class BatchWorld:
                 tau = tau0 - slope * rel
             else:
                 tau, _ = bridge_torque(in1, in2, pwm, rel, b)
-            push = 0.0
-            if self._push_steps_left:
-                push = self._push_force * b.push_height_m * np.cos(th) * jp_dt
+            pushing = self._push_steps_left > 0
+            if pushing:
+                # On the frame's body: the force at the push point and its moment about
+                # the frame's centre of mass (where the joint's error has it), both at
+                # the start of the step.
+                push_f = self._push_force * jp_dt
+                com = b.body_com_height_m
+                push = push_f * ((b.push_height_m - com) * c_old - com * ey)
                 self._push_steps_left -= 1
-            # Positions from the previous velocities, then velocities from the torques
-            # with gravity at the new position.
-            th += w * dt
+            # Positions from the previous velocities (the centres of mass move along
+            # their tangents: the joints' error grows by the chord's drift and decays by
+            # the error correction), then velocities from the torques with gravity at the
+            # new angle, the orbiting masses' momentum carried over by cos Δθ, and the
+            # correction's change of velocity (see the module docstring).
+            dth = w * dt
+            th = th + dth
             phi += rel * dt
+            sn, cn = np.sin(th), np.cos(th)
+            dex = sn - s_old - dth * c_old - coef * ex
+            dey = c_old - cn - dth * s_old - coef * ey
+            ex = ex + dex
+            ey = ey + dey
+            cos_d = cn * c_old + sn * s_old
             w_old = w
-            w = (w + g_dt * np.sin(th) - jp_dt * tau + push) * standing
+            w = (w - orbit * (w * (1.0 - cos_d)) - orbit_k * (cn * dex + sn * dey)
+                 + g_dt * sn - jp_dt * tau)
+            if pushing:
+                w = w + push + push_f * b.body_com_height_m * cn
+            w = w * standing
             wa += iw_dt * tau
-            down = np.abs(th) >= fall_at
-            if down.any():
-                th = np.where(down, np.sign(th) * b.fall_lean_rad, th)
-                w = np.where(down, 0.0, w)
-                standing = np.where(down, 0.0, standing)
-                fall_at = np.where(down, np.inf, fall_at)
+            s_old, c_old = sn, cn
+            near = np.abs(th) >= fall_near
+            if near.any():
+                # The chassis's lower corner on the lean's side, where the joint's error
+                # has lifted the frame (pymunk's body is there): down once it touches.
+                corner = b.chassis_bottom_m * cn - b.chassis_half_width_m * np.abs(sn) + com_h * ey
+                down = near & (corner <= 0.0)
+                if down.any():
+                    th = np.where(down, np.sign(th) * b.fall_lean_rad, th)
+                    w = np.where(down, 0.0, w)
+                    standing = np.where(down, 0.0, standing)
+                    fall_near = np.where(down, np.inf, fall_near)
+                    s_old, c_old = np.sin(th), np.cos(th)
+        self._joint_error = (ex, ey)
         self.lean_accel_rad_s2 = (w - w_old) / dt
         self._pins = (in1, in2, pwm)
         self.lean_rate_rad_s, self.wheel_abs_speed_rad_s, self.wheel_angle_rad = w, wa, phi

@@ -38,7 +38,15 @@ from app.core.params import LabParams, ParamError, apply_patch, fields, unflatte
 from app.core.simbike import SETTLE_BAND_DEG, brain_config, lqr_gains
 from control.batch import ESTIMATORS, BatchBrain, BatchBrainConfig, linear_law
 from control.calibration import Calibration
-from sim.batch import BatchBody, BatchWorld, SensorNoise, discrete_linear_model
+from control.hw import ASSUMED_GYRO_DPS_PER_LSB
+from sim.batch import (
+    BatchBody,
+    BatchImu,
+    BatchWorld,
+    NormalStream,
+    discrete_linear_model,
+    latch_times,
+)
 
 METRICS = {
     "survived": "",
@@ -74,9 +82,71 @@ class BatchMetrics:
 
 
 def _group_key(p: LabParams) -> tuple:
-    # Bikes that must step in the same loop: same rates, kind and estimator.
+    # Bikes that must step in the same loop: same rates, kind and estimator, and (for
+    # the noisy sensors) the same sensor schedule and boot, so the same noise stream.
+    s, e = p.sensors, p.estimator
     return (p.physics.rate_hz, p.physics.push_spread_steps, p.controller.rate_hz,
-            p.controller.kind, p.estimator.kind)
+            p.controller.kind, e.kind, s.accel.odr_hz, s.gyro.odr_hz, s.mag.odr_hz,
+            e.accel_calibration, _still_samples(p))
+
+
+def _still_samples(p: LabParams) -> int:
+    # Gyro readings the boot averages for the gyro's bias, as simbike.boot_calibration.
+    return round(p.estimator.gyro_calibration_s * p.controller.rate_hz)
+
+
+@dataclass
+class Boot:
+    """What the noisy sensors start from: the noise stream after the boot's draws, the
+    triples of the readings latched at t = 0, and each bike's calibration (arrays of
+    shape (N,): the accelerometer's sensitivity and bias per axis in counts, the gyro x
+    bias in counts)."""
+
+    stream: NormalStream
+    first: np.ndarray  # (3, 3): the accelerometer's, the gyro's and the magnetometer's triple
+    accel_sensitivity: tuple[np.ndarray, np.ndarray, np.ndarray]
+    accel_bias: tuple[np.ndarray, np.ndarray, np.ndarray]
+    gyro_bias_x: np.ndarray
+    # The gyro's register after the boot: the last reading held still (None: no reading).
+    gyro_after_boot: np.ndarray | None = None
+
+
+def boot(ps: Sequence[LabParams], imu: BatchImu, seed: int) -> Boot:
+    """The boot of ``SimBike(p, seed)`` for every bike of a group, on the same draws:
+    the plant latches every sensor at t = 0 (three triples), the factory calibration
+    takes its seed from the generator, the gyro is read while held still and averaged
+    (app/core/simbike.py, ``boot_calibration``). All bikes share the seed, so each draws
+    the noise ``bikelab simulate --seed`` draws."""
+    from app.core.experiments import run_calibration
+
+    p0 = ps[0]
+    rng = np.random.default_rng(seed)
+    stream = NormalStream(rng)
+    first = stream.take(3)
+    n = len(ps)
+    if p0.estimator.accel_calibration == "factory":
+        cal_seed = int(rng.integers(2**31))
+        measured: dict = {}
+        for p in ps:
+            if p.sensors not in measured:
+                c = run_calibration(p, samples_per_position=200, seed=cal_seed).calibration()
+                measured[p.sensors] = (c.accel_sensitivity, c.accel_bias)
+        rows = [measured[p.sensors] for p in ps]
+        sens = tuple(np.array([r[0][k] for r in rows]) for k in range(3))
+        bias = tuple(np.array([r[1][k] for r in rows]) for k in range(3))
+    else:
+        nominal = Calibration()
+        sens = tuple(np.full(n, nominal.accel_sensitivity[k]) for k in range(3))
+        bias = tuple(np.full(n, nominal.accel_bias[k]) for k in range(3))
+    still = _still_samples(p0)
+    last_still = None
+    if still > 0:
+        readings = imu.still_gyro_x(stream.take(still))
+        gyro = readings.sum(axis=0) / still
+        last_still = readings[-1]
+    else:
+        gyro = np.zeros(n)
+    return Boot(stream, first, sens, bias, gyro, last_still)  # type: ignore[arg-type]
 
 
 def _brain_config(ps: Sequence[LabParams], estimator: str) -> BatchBrainConfig:
@@ -146,20 +216,24 @@ def _run_group(ps: Sequence[LabParams], duration_s: float, lean0: np.ndarray,
     world = BatchWorld(body, p0.physics, lean0)
     brain = BatchBrain(_brain_config(ps, _estimator_for(p0, sensors)), n)
     noisy = sensors == "noisy"
-    noise = [SensorNoise.from_schema(p.sensors, p.estimator.accel_calibration == "nominal")
-             for p in ps] if noisy else []
-    rng = np.random.default_rng(seed)
-    if noisy:
-        sig_a = np.array([z.accel_sigma_g for z in noise])
-        sig_g = np.array([z.gyro_sigma_rad_s for z in noise])
-        bias = np.array([z.accel_bias_g for z in noise])
-        lsb = np.array([z.accel_lsb_per_g for z in noise])
-        g_scale = np.array([z.gyro_scale for z in noise])
     cpr = np.array([p.sensors.encoder.counts_per_rev for p in ps], dtype=float)
     dt = 1.0 / p0.controller.rate_hz
     steps = p0.steps_per_control
     periods = round(duration_s / dt)
     pending = sorted(pushes, key=lambda tj: tj[0])
+    if noisy:
+        # The scalar plant's sensors: latched at t = 0, then on their schedule within
+        # the physics steps; the brain reads the registers at each period's start.
+        imu = BatchImu([p.sensors for p in ps])
+        start = boot(ps, imu, seed)
+        imu.sample_accel(world, start.first[0])
+        imu.sample_gyro(world.lean_rate_rad_s, start.first[1])
+        if start.gyro_after_boot is not None:
+            imu.gyro_x = start.gyro_after_boot
+        s = p0.sensors
+        schedule = latch_times(p0.physics.rate_hz, (s.accel.odr_hz, s.gyro.odr_hz, s.mag.odr_hz),
+                               steps, periods)
+        gyro_rad_per_count = math.radians(ASSUMED_GYRO_DPS_PER_LSB)
 
     peak_lean = np.zeros(n)
     peak_wheel = np.zeros(n)
@@ -177,16 +251,32 @@ def _run_group(ps: Sequence[LabParams], duration_s: float, lean0: np.ndarray,
             last_disturbance = t_push
             outside_since[:] = t_push
             settled[:] = False
-        _, fy, fz = world.specific_force_g()
-        gyro = world.lean_rate_rad_s
         if noisy:
-            z = rng.standard_normal((3, n))
-            fy = np.round((fy + bias[:, 1] + sig_a * z[0]) * lsb) / lsb
-            fz = np.round((fz + bias[:, 2] + sig_a * z[1]) * lsb) / lsb
-            gyro = gyro * g_scale + sig_g * z[2]
+            ax, ay, az = imu.accel
+            sens, bias = start.accel_sensitivity, start.accel_bias
+            fx, fy, fz = ((ax - bias[0]) / sens[0], (ay - bias[1]) / sens[1],
+                          (az - bias[2]) / sens[2])
+            gyro = (imu.gyro_x - start.gyro_bias_x) * gyro_rad_per_count
+        else:
+            fx, fy, fz = world.specific_force_g()
+            gyro = world.lean_rate_rad_s
         count = np.floor(world.wheel_angle_rad / (2.0 * math.pi) * cpr)
-        in1, in2, pwm = brain.update(world.lean_rad, fy, fz, gyro, count, dt)
-        world.advance(steps, in1, in2, pwm)
+        in1, in2, pwm = brain.update(world.lean_rad, fy, fz, gyro, count, dt, acc_x=fx)
+        if noisy:
+            done_steps = 0
+            for j, which in schedule[k]:
+                world.advance(j - done_steps, in1, in2, pwm)
+                done_steps = j
+                for i in which:  # accelerometer, gyro, magnetometer: one triple each
+                    z = start.stream.next3()
+                    if i == 0:
+                        imu.sample_accel(world, z)
+                    elif i == 1:
+                        imu.sample_gyro(world.lean_rate_rad_s, z)
+            if done_steps < steps:
+                world.advance(steps - done_steps, in1, in2, pwm)
+        else:
+            world.advance(steps, in1, in2, pwm)
         t = (k + 1) * dt
         lean_deg = np.degrees(world.lean_rad)
         a = np.abs(lean_deg)

@@ -16,6 +16,7 @@ from app.core.simbike import SimBike, run
 from app.core.sweep import (
     Axis,
     SweepError,
+    boot,
     closed_loop_poles,
     grid_params,
     max_push,
@@ -24,6 +25,7 @@ from app.core.sweep import (
     run_batch,
     sweep,
 )
+from sim.batch import BatchImu
 
 PUSH = [(1.0, 0.03)]
 
@@ -34,25 +36,62 @@ def scalar(p: LabParams, seed: int = 0, duration_s: float = 5.0, pushes=PUSH):
 
 
 def test_batch_verdict_and_fall_times_agree_with_simulate_on_a_gain_grid():
-    """5 × 5 (Kp, Kd), 3° start, a push at 1 s: stands/falls as ``bikelab simulate`` says
-    on at least 24 of 25 cells; where both fall, and the scalar run itself gives the same
-    fall time (within 1%) for two noise seeds, the fall times agree within 2%."""
+    """5 × 5 (Kp, Kd), 3° start, a push at 1 s, the schema's sensors (noise, bias, scale
+    errors, counts) on both sides with one seed: stands/falls as ``bikelab simulate``
+    says on every cell, and every fall within 2% of its time (they are the same runs)."""
     x = Axis.parse("controller.kp_nm_rad=0:6:5")
     y = Axis.parse("controller.kd_nm_s_rad=0:0.6:5")
     ps = grid_params(LabParams(), x, y)
-    ideal = run_batch(ps, 5.0, 3.0, PUSH)
-    runs = [(scalar(p, 0), scalar(p, 1)) for p in ps]
-    stands = np.array([r[0][0] for r in runs])
-    agree = np.mean(stands == (ideal["survived"] > 0))
-    assert agree >= 24 / 25, agree
-    assert 0 < stands.sum() < len(ps)  # the grid has both verdicts
-    t0 = np.array([r[0][1] for r in runs])
-    t1 = np.array([r[1][1] for r in runs])
-    robust = np.isfinite(t0) & np.isfinite(t1) & (np.abs(t1 - t0) <= 0.01 * t0)
-    robust &= np.isfinite(ideal["fall_time_s"])
-    assert robust.sum() >= 2
-    rel = np.abs(ideal["fall_time_s"][robust] - t0[robust]) / t0[robust]
+    batch = run_batch(ps, 5.0, 3.0, PUSH, sensors="noisy", seed=0)
+    runs = [scalar(p, 0) for p in ps]
+    stands = np.array([r[0] for r in runs])
+    assert np.array_equal(stands, batch["survived"] > 0)
+    assert 0 < stands.sum() < len(ps) - 5  # the grid has both verdicts, and falls to time
+    t0 = np.array([r[1] for r in runs])
+    falls = ~stands
+    rel = np.abs(batch["fall_time_s"][falls] - t0[falls]) / t0[falls]
     assert rel.max() <= 0.02, rel
+    assert np.mean(rel < 1e-9) >= 0.8, rel  # most in the very same control period
+
+
+def test_noisy_batch_bike_is_the_scalar_run_on_the_same_seed():
+    """One bike, the default controller and sensors, seed 7, a push: the batch run reads
+    the same counts as ``SimBike`` (its boot, calibration and noise draws included), so its
+    metrics are the scalar run's. (Round-off apart: between the steps of a count or a PWM
+    value the loop does not see it, so it grows at the open-loop pendulum's ~9.6/s and
+    reaches 1e-7° in about 2 s.)"""
+    p = LabParams()
+    pushes = [(0.5, 0.06)]
+    s = run(SimBike(p, 7, 2.0), 2.0, pushes)
+    m = run_batch([p], 2.0, 2.0, pushes, sensors="noisy", seed=7)
+    assert not s.fell and m["survived"][0] == 1.0
+    assert m["peak_lean_deg"][0] == pytest.approx(s.max_abs_lean_deg, rel=1e-9)
+    assert m["final_lean_deg"][0] == pytest.approx(s.final_lean_deg, abs=1e-5)
+    assert m["rms_lean_deg"][0] == pytest.approx(s.rms_lean_deg, rel=1e-7)
+    assert m["peak_wheel_speed_rad_s"][0] == pytest.approx(s.peak_abs_wheel_speed_rad_s, rel=1e-7)
+    assert m["settle_time_s"][0] == pytest.approx(s.settle_time_s, abs=1e-9)
+    # Another seed is another run.
+    other = run_batch([p], 2.0, 2.0, pushes, sensors="noisy", seed=8)
+    assert other["rms_lean_deg"][0] != pytest.approx(s.rms_lean_deg, rel=1e-4)
+
+
+@pytest.mark.parametrize("assignments", [
+    [], ["estimator.accel_calibration=nominal"], ["estimator.gyro_calibration_s=10"],
+    ["estimator.gyro_calibration_s=0"]])
+def test_batch_boot_is_simbikes(assignments):
+    """The batch's boot draws as ``SimBike``'s: the same calibration, then the same noise."""
+    p = with_assignments(LabParams(), assignments)
+    for seed in (0, 5):
+        bike = SimBike(p, seed, 3.0)
+        start = boot([p], BatchImu([p.sensors]), seed)
+        cal = bike.calibration
+        assert start.gyro_bias_x[0] == cal.gyro_bias[0]
+        assert [v[0] for v in start.accel_sensitivity] == list(cal.accel_sensitivity)
+        assert [v[0] for v in start.accel_bias] == list(cal.accel_bias)
+        bike.plant.imu.sample_gyro(0.0)  # the scalar IMU's next reading...
+        start_gyro = BatchImu([p.sensors])
+        start_gyro.sample_gyro(np.zeros(1), start.stream.next3())  # ...and the batch's
+        assert start_gyro.gyro_x[0] == bike.plant.imu.gyro[0]
 
 
 def test_metrics_are_nan_where_undefined_and_finite_elsewhere():

@@ -39,14 +39,15 @@ def test_free_fall_matches_pymunk_step_for_step(lean_deg):
     world = BikeWorld(BikeParams(), physics, lean_deg)
     batch = BatchWorld(body(), physics, lean_deg)
     zeros = np.zeros(1)
+    coast = MotorModel(MotorParams())  # pins low: only the bearing's drag
     pymunk_fall = batch_fall = None
     for k in range(1, 3000):
-        world.step(0.0)
+        world.step(coast.net_torque(world.wheel_speed_rad_s))
         batch.advance(1, zeros, zeros, zeros)
         if k % 50 == 0 and not world.fallen:
-            # pymunk's joint correction adds a little energy (≈0.2% in rate over a fall).
-            assert batch.lean_rad[0] == pytest.approx(world.lean_rad, rel=3e-3, abs=1e-7)
-            assert batch.lean_rate_rad_s[0] == pytest.approx(world.lean_rate_rad_s, rel=3e-3, abs=1e-6)
+            # Step for step to round-off: the joints' error and its correction included.
+            assert batch.lean_rad[0] == pytest.approx(world.lean_rad, rel=1e-11, abs=1e-14)
+            assert batch.lean_rate_rad_s[0] == pytest.approx(world.lean_rate_rad_s, rel=1e-11, abs=1e-14)
         if world.fallen and pymunk_fall is None:
             pymunk_fall = k
         if batch.fallen[0] and batch_fall is None:
@@ -54,7 +55,7 @@ def test_free_fall_matches_pymunk_step_for_step(lean_deg):
         if pymunk_fall and batch_fall:
             break
     assert pymunk_fall is not None and batch_fall is not None
-    assert abs(pymunk_fall - batch_fall) <= 1
+    assert pymunk_fall == batch_fall  # the corner touches in the same step
     # A fallen bike lies at its fall angle.
     batch.advance(100, zeros, zeros, zeros)
     assert abs(batch.lean_rad[0]) == pytest.approx(math.radians(BikeParams().fall_lean_deg))
@@ -62,19 +63,24 @@ def test_free_fall_matches_pymunk_step_for_step(lean_deg):
 
 
 def test_motor_driven_spin_matches_pymunk_with_the_scalar_motor():
-    """Full forward duty from upright: the wheel spins up, the frame is pushed over."""
+    """Full forward duty from upright: the wheel spins up, the frame is pushed over and
+    lands in the same step."""
     physics = PhysicsParams()
     bike, motor = BikeParams(), MotorParams()
     world = BikeWorld(bike, physics, 0.0)
     model = MotorModel(motor)
     model.set_pins(1, 0, 180)
     batch = BatchWorld(body(1, bike, motor), physics, 0.0)
-    for _ in range(300):
+    for k in range(1, 1000):
         world.step(model.net_torque(world.wheel_speed_rad_s))
-    batch.advance(300, np.array([1]), np.array([0]), np.array([180.0]))
-    assert batch.wheel_speed_rad_s[0] == pytest.approx(world.wheel_speed_rad_s, rel=1e-3)
-    assert batch.lean_rad[0] == pytest.approx(world.lean_rad, rel=1e-2)
-    assert batch.wheel_angle_rad[0] == pytest.approx(world.wheel_angle_rad, rel=1e-2)
+        batch.advance(1, np.array([1]), np.array([0]), np.array([180.0]))
+        assert batch.fallen[0] == world.fallen, k
+        if world.fallen:
+            break
+        assert batch.wheel_speed_rad_s[0] == pytest.approx(world.wheel_speed_rad_s, rel=1e-11)
+        assert batch.lean_rad[0] == pytest.approx(world.lean_rad, rel=1e-11, abs=1e-15)
+        assert batch.wheel_angle_rad[0] == pytest.approx(world.wheel_angle_rad, rel=1e-11, abs=1e-15)
+    assert world.fallen and k > 100
 
 
 def test_push_delivers_the_same_lean_rate_as_pymunk():
@@ -85,12 +91,14 @@ def test_push_delivers_the_same_lean_rate_as_pymunk():
     batch = BatchWorld(body(1, bike), physics, 0.0)
     batch.push(0.05)
     zeros = np.zeros(1)
+    coast = MotorModel(MotorParams())
     for _ in range(physics.push_spread_steps + 5):
-        world.step(0.0)
+        world.step(coast.net_torque(world.wheel_speed_rad_s))
     batch.advance(physics.push_spread_steps + 5, zeros, zeros, zeros)
     expected = 0.05 * bike.wheel_axle_height_m / bike.pivot_inertia_kgm2  # J·h/J_p
     assert world.lean_rate_rad_s == pytest.approx(expected, rel=0.03)
-    assert batch.lean_rate_rad_s[0] == pytest.approx(world.lean_rate_rad_s, rel=5e-3)
+    assert batch.lean_rate_rad_s[0] == pytest.approx(world.lean_rate_rad_s, rel=1e-11)
+    assert batch.lean_rad[0] == pytest.approx(world.lean_rad, rel=1e-11)
 
 
 def test_bikes_are_independent_with_their_own_parameters():
