@@ -8,7 +8,7 @@
   403, or close 1008 with the reason. Requests with no ``Origin`` are not from a page.
 - **Sockets per client address**, at most ``max_sockets_per_client``: close 1013.
 - **Refusals are slowed per address**: the first few WebSockets refused (here, or by a route
-  through ``refuse_socket_after_connect``) in ten seconds
+  through ``slow_refusal``) in ten seconds
   are closed at once; after that each refusal waits (half a second more per refusal, at
   most five seconds) before it is answered, so a script that reconnects in a loop costs the
   server a few handshakes a second, not hundreds. A waiting refusal costs no CPU.
@@ -304,12 +304,17 @@ def seat_cookie(secret: str, max_age_s: int) -> bytes:
             ).encode()
 
 
-async def refuse_socket_after_connect(websocket: Any, code: int, reason: str) -> None:
-    """The same as ``refuse_socket``, for a route holding a Starlette WebSocket; slowed per
-    address as the wall's own refusals are."""
+async def slow_refusal(websocket: Any) -> None:
+    """Hold a route's refusal of ``websocket`` as long as the wall holds its own."""
     counter = websocket.scope.get("state", {}).get("socket_counter")
     if isinstance(counter, SocketCounter):
         await counter.hold_refusal((websocket.scope.get("client") or ("?", 0))[0])
+
+
+async def refuse_socket_after_connect(websocket: Any, code: int, reason: str) -> None:
+    """The same as ``refuse_socket``, for a route holding a Starlette WebSocket; slowed per
+    address as the wall's own refusals are."""
+    await slow_refusal(websocket)
     await websocket.accept(
         subprotocol=first_subprotocol(websocket.headers.get("sec-websocket-protocol")))
     await websocket.close(code=code, reason=reason[:120])

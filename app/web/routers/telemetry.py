@@ -22,6 +22,7 @@ from app.runtime.pacer import Pacer
 from app.web.access import Command, Refused, authorize
 from app.web.deps import BikeDep, caller_of, lab_of
 from app.web.models import CsvResponse
+from app.web.security import slow_refusal
 
 router = APIRouter(tags=["telemetry"])
 CLOSE_GONE = 4404
@@ -64,6 +65,7 @@ async def ws_telemetry(websocket: WebSocket) -> None:
     except ValueError:
         hz = float("nan")
     if not (math.isfinite(hz) and 1 <= hz <= 60):
+        await slow_refusal(websocket)
         await websocket.close(code=1008, reason="hz must be between 1 and 60")
         return
     caller = caller_of(websocket)
@@ -72,11 +74,13 @@ async def ws_telemetry(websocket: WebSocket) -> None:
     if wanted:
         session = registry.get(wanted)
         if session is None:
+            await slow_refusal(websocket)
             await websocket.close(code=CLOSE_GONE, reason="no such bike")
             return
         try:
             authorize(caller, lab.rules.policy(), Command.READ, session.id)
         except Refused as exc:
+            await slow_refusal(websocket)
             await websocket.close(code=1008, reason=str(exc)[:120])
             return
     elif registry.mode == "per_student" and caller.owns is not None:
