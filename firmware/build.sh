@@ -39,6 +39,7 @@ mkdir -p "$OUT"
 MCU="-mmcu=atmega32u4 -DF_CPU=16000000L -DARDUINO=10807 -DARDUINO_AVR_MICRO -DARDUINO_ARCH_AVR -DUSB_VID=0x2341 -DUSB_PID=0x8037 $FLAG"
 USB=('-DUSB_MANUFACTURER="Unknown"' '-DUSB_PRODUCT="Arduino Micro"')
 INC="-I$AVR/cores/arduino -I$AVR/variants/micro -I$AVR/libraries/Wire/src -I$AVR/libraries/Wire/src/utility -I$HERE/core"
+# -mstrict-X (the X register for indirect access only): ~60 B less flash.
 COMMON="-Os -mstrict-X -g -mcall-prologues -mrelax -flto -ffunction-sections -fdata-sections -MMD -DDECIMAL_DIG=17"
 CFLAGS="$COMMON -std=gnu11"
 CXXFLAGS="$COMMON -std=gnu++11 -fpermissive -fno-exceptions -fno-threadsafe-statics -Wno-error=narrowing"
