@@ -49,6 +49,7 @@ def create_app(the_lab: Lab) -> FastAPI:
         summary="A lab for learning balance control on a reaction-wheel bicycle robot.",
         version="0.1.0",
         lifespan=lifespan,
+        generate_unique_id_function=lambda route: route.name,  # operationId: the function's name
         docs_url=None,  # served by routers/pages.py with Swagger UI's files from a package
         redoc_url=None,
     )
