@@ -52,7 +52,10 @@ DISC_X_M = -0.03  # the reaction-wheel disc sits at the rear, facing the camera
 # after a fall sends nothing.
 LEAN_STEP_DEG = 0.001
 WHEEL_STEP_RAD = 0.0005
-TORQUE_STEPS = 40  # the torque arc is drawn at 1/40ths of the motor's largest torque
+# The torque arc shows in steps of 1/12 of the motor's largest torque. Every step's arc is
+# built once, hidden; a change of torque shows another (two visibility messages of a few
+# bytes), never resends the arc's points.
+TORQUE_STEPS = 12
 
 
 def quat_x(angle_rad: float) -> tuple[float, float, float, float]:
@@ -98,8 +101,8 @@ def set_orientation(handle: viser.SceneNodeHandle, wxyz: tuple[float, float, flo
 
 @functools.lru_cache(maxsize=4 * TORQUE_STEPS + 8)
 def torque_arc(radius: float, span_rad: float) -> tuple[np.ndarray, np.ndarray]:
-    """The torque arc's segments and its arrow head, for a quantised span (cached: the
-    span takes one of a few dozen values, and numpy's arrays cost more than the send)."""
+    """The torque arc's segments and its arrow head for a span (cached: every client's
+    scene builds the same ``2 * TORQUE_STEPS`` arcs)."""
     pts = _arc(radius, span_rad)
     segments = np.stack([pts[:-1], pts[1:]], axis=1)
     tail = pts[-1] + (pts[-1] - pts[-3]) * 0.2
@@ -202,12 +205,19 @@ class BikeScene:
                                        head_length=0.012, visible=False)
         self.push_label = s.add_label("/push/label", "push", visible=False,
                                       anchor="bottom-center", font_screen_scale=0.8)
-        self.torque_arc = s.add_line_segments(
-            "/bike/torque_arc", np.zeros((1, 2, 3)), TORQUE_COLOR, thickness=0.003,
+        self.torque_arc = s.add_frame(
+            "/bike/torque_arc", show_axes=False,
             position=(DISC_X_M - 0.012, 0.0, bike.wheel_axle_height_m), visible=False)
-        self.torque_head = s.add_arrows(
-            "/bike/torque_arc/head", np.zeros((1, 2, 3)), TORQUE_COLOR, shaft_radius=0.0015,
-            head_radius=0.006, head_length=0.012)
+        self.torque_levels: dict[tuple[int, int], viser.SceneNodeHandle] = {}
+        radius = bike.wheel_radius_m + 0.012
+        for sign, way in ((1, "ccw"), (-1, "cw")):
+            for k in range(1, TORQUE_STEPS + 1):
+                segments, arrow = torque_arc(radius, sign * k / TORQUE_STEPS * 1.5 * math.pi)
+                name = f"/bike/torque_arc/{way}_{k:02d}"
+                self.torque_levels[(sign, k)] = s.add_line_segments(
+                    name, segments, TORQUE_COLOR, thickness=0.003, visible=False)
+                s.add_arrows(f"{name}/head", arrow, TORQUE_COLOR, shaft_radius=0.0015,
+                             head_radius=0.006, head_length=0.012)
         self.torque_label = s.add_label(
             "/bike/torque_arc/label", "motor torque on the frame",
             position=(0.0, 0.0, bike.wheel_radius_m + 0.03), anchor="bottom-center",
@@ -306,15 +316,15 @@ class BikeScene:
     def _update_torque(self, frame_torque_nm: float, max_torque_nm: float) -> None:
         frac = min(abs(frame_torque_nm) / max(max_torque_nm, 1e-9), 1.0)
         visible = frac > 0.02
-        if visible:
-            # Quantise so a steady torque sends nothing new.
-            span = math.copysign(round(frac * TORQUE_STEPS) / TORQUE_STEPS * 1.5 * math.pi,
-                                 frame_torque_nm)
-            if self._last.get("torque_span") != span:
-                self._last["torque_span"] = span
-                segments, arrow = torque_arc(self.bike.wheel_radius_m + 0.012, span)
-                self.torque_arc.points = segments
-                self.torque_head.points = arrow
+        level = (1 if frame_torque_nm >= 0 else -1,
+                 max(1, round(frac * TORQUE_STEPS))) if visible else None
+        shown = self._last.get("torque_level")
+        if level != shown:  # a steady torque sends nothing
+            if shown is not None:
+                self.torque_levels[shown].visible = False
+            if level is not None:
+                self.torque_levels[level].visible = True
+            self._last["torque_level"] = level
         self._set_once("torque_visible", visible, self._show_torque)
 
     def _show_torque(self, visible: bool) -> None:

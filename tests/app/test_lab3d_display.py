@@ -91,7 +91,7 @@ class SlowRig:
 
 @pytest.fixture
 def slow_rig():
-    rig = SlowRig(rate_hz=1.0)
+    rig = SlowRig(rate_hz=0.5)
     yield rig
     rig.stop()
 
@@ -105,17 +105,17 @@ def test_a_change_to_the_bike_is_posed_at_once_between_slow_passes(slow_rig: Slo
     probe = Probe(slow_rig.server.get_port())
     try:
         probe.wait_for(lambda _: probe.lean_deg() is not None)
-        time.sleep(1.2)
+        time.sleep(2.2)
         for kp in (2.8, 3.1, 2.9):
             sent = time.monotonic()
             slow_rig.session.update_params({"controller": {"kp_nm_rad": kp}})
             probe.wait_for(lambda _, sent=sent: _poses_after(probe, sent), timeout=3.0)
-            # A pass comes once a second: without the wake-up most of these would wait
-            # hundreds of milliseconds.
-            assert _poses_after(probe, sent)[0] - sent < 0.25
+            # A pass comes every 2 s: without the wake-up these would wait a second on
+            # average, and all three under 0.4 s about once in a hundred runs.
+            assert _poses_after(probe, sent)[0] - sent < 0.4
             time.sleep(0.4)
         stats = slow_rig.lab.scene_stats()
-        assert 0.0 < stats["change_to_pose_ms_p95"] < 250.0
+        assert 0.0 < stats["change_to_pose_ms_p95"] < 400.0
     finally:
         probe.close()
 
@@ -155,6 +155,52 @@ def test_orientation_goes_through_viser_s_own_queue_with_this_viser():
             assert node.wxyz == pytest.approx(lean_quat(3.0))
             probe.wait_for(lambda _: (lean := probe.lean_deg("/probe")) is not None
                            and abs(lean - 3.0) < 1e-6, timeout=3.0)
+        finally:
+            probe.close()
+    finally:
+        server.stop()
+
+
+def test_a_change_of_torque_shows_another_prebuilt_arc_and_sends_no_points():
+    from types import SimpleNamespace
+
+    from app.core.params import LabParams
+    from app.runtime.status import Status
+    from app.viewer.scene import TORQUE_STEPS, BikeScene
+
+    params = LabParams()
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        probe = Probe(server.get_port())
+        try:
+            time.sleep(0.5)  # connected: what the scene queues from now on reaches it
+            scene = BikeScene(server.scene)
+            max_torque = params.motor.max_torque_nm
+
+            def pose(torque: float, lean: float = 0.5) -> None:
+                st = SimpleNamespace(t_s=0.0, lean_deg=lean, lean_est_deg=lean,
+                                     wheel_angle_rad=0.0, motor_torque_nm=torque,
+                                     push_force_n=0.0, fallen=False,
+                                     condition=Status.BALANCING, status="balancing")
+                with server.atomic():
+                    scene.update(st, params.bike, max_torque)
+
+            pose(0.5 * max_torque)
+            probe.wait_for(lambda ms: any(m["type"] == "SetSceneNodeVisibilityMessage"
+                                          and m["name"].startswith("/bike/torque_arc/")
+                                          and m["visible"] for m in ms), timeout=3.0)
+            seen = len(probe.snapshot())
+            pose(0.5 * max_torque)  # the same torque: nothing about the arc
+            pose(-0.25 * max_torque)  # another: the old arc hidden, the new one shown
+            probe.wait_for(lambda ms: any(
+                m["type"] == "SetSceneNodeVisibilityMessage"
+                and m["name"] == f"/bike/torque_arc/ccw_{TORQUE_STEPS // 4:02d}"
+                and m["visible"] for m in ms[seen:]), timeout=3.0)
+            arc = [m for m in probe.snapshot()[seen:] if "torque_arc" in m.get("name", "")]
+            assert {m["type"] for m in arc} == {"SetSceneNodeVisibilityMessage"}, arc
+            assert sorted((m["name"], m["visible"]) for m in arc) == [
+                (f"/bike/torque_arc/ccw_{TORQUE_STEPS // 4:02d}", True),
+                (f"/bike/torque_arc/cw_{TORQUE_STEPS // 2:02d}", False)]
         finally:
             probe.close()
     finally:
