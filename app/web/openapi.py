@@ -41,9 +41,9 @@ COMPONENTS: dict[str, Any] = {
                 "The input's dotted path: a parameter (`controller.kp_nm_rad`), a body field "
                 "(`lean_deg`), `query.<name>` or `path.<name>`; empty for the body as a whole.")},
             "msg": {"type": "string", "description": (
-                "One line starting with the field's path, with the bounds where the field has "
-                "them, e.g. `controller.kp_nm_rad: Input should be less than or equal to 10 "
-                "(allowed 0.0 to 10.0 N·m/rad)`.")},
+                "One line naming the field, with the bounds where the field has them, e.g. "
+                "`controller.kp_nm_rad: Input should be less than or equal to 10 (allowed 0.0 "
+                "to 10.0 N·m/rad)`.")},
             "type": {"type": "string", "description": (
                 "The kind of error (e.g. `less_than_equal`, `missing`, `extra_forbidden`).")},
             "min": {"type": ["number", "null"], "description": "A parameter's lower bound."},
