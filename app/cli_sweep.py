@@ -53,9 +53,12 @@ def add_sweep_parser(sub, usage_error: type[Exception], finite, push, params) ->
     s.add_argument("--metric", choices=tuple(METRICS), default="survived",
                    help="what the PNG shows (default survived); the CSV has every metric")
     s.add_argument("--sensors", choices=SENSORS, default="ideal",
-                   help="what the brain reads: ideal sensors, noisy ones, or the true lean")
+                   help="what the brain reads: ideal sensors; noisy: the simulated IMU's counts "
+                        "(noise, biases, scale errors, the boot's calibration) as bikelab "
+                        "simulate reads them; or the true lean")
     s.add_argument("--seed", type=_finite(int, 0, 2**32 - 1), default=0,
-                   help="random seed for --sensors noisy (default 0)")
+                   help="noise seed for --sensors noisy: every cell draws the noise of "
+                        "bikelab simulate --seed SEED (default 0)")
     s.add_argument("--csv", metavar="FILE", help="write one row per cell")
     s.add_argument("--png", metavar="FILE", help="write the heat map")
     s.set_defaults(func=cmd_sweep)

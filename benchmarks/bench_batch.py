@@ -1,6 +1,7 @@
 """Batch simulator speed: a 40 × 40 (Kp, Kd) map of 5 s runs beside the scalar simulate.
 
     .venv/bin/python benchmarks/bench_batch.py [--grid 40] [--duration 5] [--repeat 3]
+                                                [--sensors ideal|noisy|true]
                                                 [--loop-seconds 30] [--agree 20]
 
 Target: the 40 × 40 map (8,000 simulated bike-seconds at 1 kHz physics and 200 Hz
@@ -38,12 +39,17 @@ from app.core.sweep import Axis, grid_params, run_batch
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--grid", type=int, default=40)
-    ap.add_argument("--duration", type=float, default=5.0)
-    ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--scalar-cells", type=int, default=8)
-    ap.add_argument("--loop-seconds", type=float, default=0.0)
-    ap.add_argument("--agree", type=int, default=0, metavar="N")
+    ap.add_argument("--grid", type=int, default=40, help="cells per axis of the speed map")
+    ap.add_argument("--duration", type=float, default=5.0, help="seconds simulated per cell")
+    ap.add_argument("--repeat", type=int, default=3, help="runs of each timing (the median)")
+    ap.add_argument("--scalar-cells", type=int, default=8,
+                    help="cells of the map run on the scalar path for the ratio")
+    ap.add_argument("--loop-seconds", type=float, default=0.0, metavar="S",
+                    help="instead: the lab's loop figures over S s without, then with maps computing")
+    ap.add_argument("--agree", type=int, default=0, metavar="N",
+                    help="instead: verdict and fall-time agreement with simulate on an N × N grid")
+    ap.add_argument("--sensors", choices=("ideal", "noisy", "true"), default="ideal",
+                    help="what the batch brain reads in the speed run (default ideal)")
     args = ap.parse_args()
     print(f"load average {' '.join(f'{v:.2f}' for v in os.getloadavg())} (1/5/15 min) on "
           f"{os.cpu_count()} cores")
@@ -69,7 +75,7 @@ def main() -> None:
     batch_times = []
     for _ in range(args.repeat):
         t0 = time.perf_counter()
-        run_batch(ps, args.duration, 3.0, push)
+        run_batch(ps, args.duration, 3.0, push, sensors=args.sensors)
         batch_times.append(time.perf_counter() - t0)
     tb = statistics.median(batch_times)
 
@@ -89,7 +95,8 @@ def main() -> None:
     rs = statistics.median(scalar_rates)
     rstep = statistics.median(step_rates)
     rb = bike_s / tb
-    print(f"batch: {n}×{n} map of {args.duration:g} s runs = {bike_s:.0f} bike-seconds "
+    print(f"batch (--sensors {args.sensors}): {n}×{n} map of {args.duration:g} s runs = "
+          f"{bike_s:.0f} bike-seconds "
           f"in {tb:.2f} s (median of {args.repeat}; runs {', '.join(f'{t:.2f}' for t in batch_times)})")
     print(f"batch: {rb:.0f} bike-s per wall s (target >= 1600, map <= 5 s: "
           f"{'met' if tb <= 5.0 else 'NOT met'})")

@@ -20,9 +20,10 @@ Metrics (per bike; NaN where undefined)
 
 The sensors the brain reads
     ``sensors="ideal"``: the accelerometer and gyro read the true motion (with the IMU's
-    mounting offset), no noise; ``"noisy"``: plus the schema's white noise, seeded, the
-    accelerometer quantised to counts and, with nominal accelerometer calibration, its
-    bias; ``"true"``: no estimator at all, the brain gets the true lean.
+    mounting offset), no noise, at each period's start; ``"noisy"``: what ``SimBike(p,
+    seed)`` reads, count for count (sim/batch.py's ``BatchImu`` on the plant's schedule,
+    the boot's calibration and noise draws: ``boot``), every bike on the same seed;
+    ``"true"``: no estimator at all, the brain gets the true lean.
 """
 
 from __future__ import annotations

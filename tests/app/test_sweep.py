@@ -75,6 +75,21 @@ def test_noisy_batch_bike_is_the_scalar_run_on_the_same_seed():
     assert other["rms_lean_deg"][0] != pytest.approx(s.rms_lean_deg, rel=1e-4)
 
 
+def test_noisy_bikes_with_their_own_sensors_are_their_own_scalar_runs():
+    """Bikes of one batch with other sensor errors, IMU offset and ballast: each reads
+    what its own ``SimBike`` reads (its own calibration, the seed's noise)."""
+    ps = [LabParams(),
+          with_assignments(LabParams(), ["sensors.gyro.bias.x=-3", "sensors.accel.noise_ug_rthz=600",
+                                         "sensors.accel.scale_error.y=3"]),
+          with_assignments(LabParams(), ["bike.imu_offset_deg=2", "bike.ballast_mass_kg=0.3"])]
+    m = run_batch(ps, 1.5, 3.0, [], sensors="noisy", seed=2)
+    for i, p in enumerate(ps):
+        s = run(SimBike(p, 2, 3.0), 1.5)
+        assert m["peak_lean_deg"][i] == pytest.approx(s.max_abs_lean_deg, rel=1e-9), i
+        assert m["rms_lean_deg"][i] == pytest.approx(s.rms_lean_deg, rel=1e-7), i
+        assert m["final_lean_deg"][i] == pytest.approx(s.final_lean_deg, rel=1e-6, abs=1e-7), i
+
+
 @pytest.mark.parametrize("assignments", [
     [], ["estimator.accel_calibration=nominal"], ["estimator.gyro_calibration_s=10"],
     ["estimator.gyro_calibration_s=0"]])
