@@ -35,14 +35,17 @@ def test_bikes_in_their_own_process_slow_the_scenes_when_cpu_is_really_short():
     # Short of CPU but keeping time: the scenes are not the bikes' problem.
     assert next_rate(20.0, 30.0, new_overruns=0, busy_fraction=0.5, shared_lock=False,
                      cpu_idle=0.02) == pytest.approx(20.0 + governor.STEP_HZ)
+    # A late tick or two in a second is jitter: not a reason to slow anyone.
+    assert next_rate(20.0, 30.0, new_overruns=governor.JITTER_OVERRUNS, busy_fraction=0.5,
+                     shared_lock=False, cpu_idle=0.0) == pytest.approx(20.0 + governor.STEP_HZ)
     for _ in range(30):
-        rate = next_rate(rate, 30.0, new_overruns=1, busy_fraction=0.5, shared_lock=False,
+        rate = next_rate(rate, 30.0, new_overruns=5, busy_fraction=0.5, shared_lock=False,
                          cpu_idle=0.0)
     assert rate == governor.MIN_HZ
     # Late and short, or late with some idle below "spare": held, not raised.
-    assert next_rate(10.0, 30.0, 1, 0.5, False, 0.15) == 10.0
+    assert next_rate(10.0, 30.0, 5, 0.5, False, 0.15) == 10.0
     for _ in range(30):  # CPU to spare again: back to the full rate
-        rate = next_rate(rate, 30.0, new_overruns=1, busy_fraction=0.5, shared_lock=False,
+        rate = next_rate(rate, 30.0, new_overruns=5, busy_fraction=0.5, shared_lock=False,
                          cpu_idle=0.4)
     assert rate == 30.0
 
@@ -60,8 +63,17 @@ def test_cpu_idle_is_a_fraction_of_the_machine():
     while time.perf_counter() - t < 0.3:  # keep one core busy
         pass
     value = idle()
-    assert 0.0 <= value <= 1.0
+    assert value is not None and 0.0 <= value <= 1.0
     assert value < 0.9  # this process alone took a fair share of the machine
+
+
+def test_cpu_idle_is_unknown_without_the_kernel_s_figures(tmp_path):
+    assert CpuIdle(str(tmp_path / "missing"))() is None
+    stat = tmp_path / "stat"
+    stat.write_text("cpu  100 0 100 800 0 0 0 0 0 0\n")
+    idle = CpuIdle(str(stat))
+    stat.write_text("cpu  150 0 150 900 0 0 0 0 0 0\n")  # 100 idle of 200
+    assert idle() == pytest.approx(0.5)
 
 
 def test_the_torque_arc_is_cached_and_not_writable():
