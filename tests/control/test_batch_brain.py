@@ -21,8 +21,9 @@ GYRO_RAD_PER_COUNT = math.radians(ASSUMED_GYRO_DPS_PER_LSB)
 class Sample:
     """Raw counts that the nominal calibration turns back into the given SI values."""
 
-    def __init__(self, ay_g: float, az_g: float, gyro_rad_s: float, count: int) -> None:
-        self.accel = (0.0, ay_g * 256.0, az_g * 256.0)
+    def __init__(self, ay_g: float, az_g: float, gyro_rad_s: float, count: int,
+                 ax_g: float = 0.0) -> None:
+        self.accel = (ax_g * 256.0, ay_g * 256.0, az_g * 256.0)
         self.gyro = (gyro_rad_s / GYRO_RAD_PER_COUNT, 0.0, 0.0)
         self.mag = (0, 0, 0)
         self.encoder_count = count
@@ -62,9 +63,10 @@ def test_batch_brain_gives_the_scalar_brains_pins(kind, estimator):
     mismatched = 0
     for k in range(steps):
         ay, az = np.sin(lean[k]), np.cos(lean[k]) * rng.uniform(0.9, 1.1, n)
-        pins = batch.update(lean[k], ay, az, rate[k], counts[k], dt)
+        ax = rng.uniform(-0.8, 0.8, n)  # along the roll axis: |a| in and out of the trust window
+        pins = batch.update(lean[k], ay, az, rate[k], counts[k], dt, acc_x=ax)
         for i, brain in enumerate(scalar):
-            cmd = brain.update(Sample(ay[i], az[i], rate[k, i], int(counts[k, i])), dt)
+            cmd = brain.update(Sample(ay[i], az[i], rate[k, i], int(counts[k, i]), ax[i]), dt)
             assert brain.lean_rad == pytest.approx(batch.lean_rad[i], abs=1e-9)
             assert brain.armed == bool(batch.armed[i])
             got = (int(pins[0][i]), int(pins[1][i]), int(pins[2][i]))
