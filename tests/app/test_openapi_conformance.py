@@ -94,7 +94,7 @@ def test_schemathesis_finds_nothing(server, tmp_path):
 
     # Every connect the server may have acted on named a device or a loopback host: any
     # other socket:// host was refused before anything was opened.
-    tried = 0
+    tried = refused = 0
     for entry in json.loads(har.read_text())["log"]["entries"]:
         req = entry["request"]
         if urlsplit(req["url"]).path != "/api/robot/connect" or req["method"] != "POST":
@@ -104,9 +104,11 @@ def test_schemathesis_finds_nothing(server, tmp_path):
         except (TypeError, KeyError, ValueError):
             continue
         status = entry["response"]["status"]
+        refused += isinstance(url, str) and url.startswith("socket://") and status == 403
         if isinstance(url, str) and url.startswith("socket://") and status not in (401, 403, 422):
             tried += 1
             host = url.removeprefix("socket://").rsplit(":", 1)[0].lower()
             assert host in LOOPBACK_HOSTS or host.startswith("127."), (url, status)
     assert server.lab.robot.status()["link"] in ("disconnected", "connected")
-    print(f"connect attempts on loopback: {tried}")
+    print(f"socket:// connects refused: {refused}, tried on loopback: {tried}")
+    assert refused >= 1  # the run did reach the host check
