@@ -103,3 +103,15 @@ def test_a_student_may_not_change_the_shared_bike(guarded):
         student.set(controller__kp_nm_rad=4.0)
     assert caught.value.status == 403
     assert Lab(guarded.url, token=TOKEN).params()["controller"]["kp_nm_rad"] != 4.0
+
+
+def test_in_a_lab_with_a_bike_per_student_join_gives_a_bike_of_ones_own(server_factory):
+    srv = server_factory(mode="per_student", token=TOKEN)
+    with Lab(srv.url).join() as ada, Lab(srv.url).join() as bo:
+        ada.set(controller__kp_nm_rad=4.0)
+        bo.set(controller__kp_nm_rad=1.5)
+        a, b = ada.state()["session_id"], bo.state()["session_id"]
+        assert a != b and "main" not in (a, b)
+        assert ada.params()["controller"]["kp_nm_rad"] == 4.0
+        assert bo.params()["controller"]["kp_nm_rad"] == 1.5
+        assert next(iter(ada.stream(hz=10, seconds=1.0)))["session_id"] == a
