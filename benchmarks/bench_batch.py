@@ -2,7 +2,8 @@
 
     .venv/bin/python benchmarks/bench_batch.py [--grid 40] [--duration 5] [--repeat 3]
                                                 [--sensors ideal|noisy|true]
-                                                [--loop-seconds 30] [--agree 20]
+                                                [--loop-seconds 30 [--loop-rounds 3]]
+                                                [--agree 20]
 
 Target: the 40 × 40 map (8,000 simulated bike-seconds at 1 kHz physics and 200 Hz
 control) in at most 5 s on one core, i.e. at least 1,600 bike-seconds per wall second.
@@ -14,7 +15,8 @@ With ``--loop-seconds S``: the lab stays real time while maps compute. ``bikelab
 runs in its own process (no browser); its loop figures (bench_dashboard.py's ``loop``
 lines) are taken over S seconds, then again over S seconds while the lab's map service
 (app/runtime/maps.py: a worker process at a lower priority) computes Stability-tab maps
-back to back.
+back to back; ``--loop-rounds R`` repeats the pair R times, so that a change of the
+machine's other load shows as such.
 
 With ``--agree N``: an N × N (Kp, Kd) grid (0–6 N·m/rad, 0–0.6 N·m·s/rad; 3° start,
 0.03 N·s at 1 s, 5 s) through ``bikelab simulate``'s path (seed 0) and through the batch
@@ -46,6 +48,8 @@ def main() -> None:
                     help="cells of the map run on the scalar path for the ratio")
     ap.add_argument("--loop-seconds", type=float, default=0.0, metavar="S",
                     help="instead: the lab's loop figures over S s without, then with maps computing")
+    ap.add_argument("--loop-rounds", type=int, default=1, metavar="R",
+                    help="with --loop-seconds: R rounds of the two windows, alternating")
     ap.add_argument("--agree", type=int, default=0, metavar="N",
                     help="instead: verdict and fall-time agreement with simulate on an N × N grid")
     ap.add_argument("--sensors", choices=("ideal", "noisy", "true"), default="ideal",
@@ -55,7 +59,7 @@ def main() -> None:
           f"{os.cpu_count()} cores")
     ap_agree = args.agree
     if args.loop_seconds > 0:
-        loop_while_maps(args.loop_seconds)
+        loop_while_maps(args.loop_seconds, args.loop_rounds)
         return
     if ap_agree:
         agreement(ap_agree)
@@ -140,7 +144,7 @@ def agreement(n: int) -> None:
     compare("simulate --seed 1 against simulate --seed 0", fall[1])
 
 
-def loop_while_maps(seconds: float) -> None:
+def loop_while_maps(seconds: float, rounds: int = 1) -> None:
     import sys
     import threading
     from pathlib import Path
@@ -152,30 +156,37 @@ def loop_while_maps(seconds: float) -> None:
 
     srv = Server()
     maps = MapService()
+    request = MapRequest(LabParams(), Axis.parse("controller.kp_nm_rad=0:6:32"),
+                         Axis.parse("controller.kd_nm_s_rad=0:0.6:32"), "survived")
     try:
         maps.warm()
         time.sleep(5.0)  # the worker's imports done before the first window
-        print("-- no map computing")
-        bench_loop(srv, seconds, None)
-        done = []
-        stop = threading.Event()
+        for r in range(rounds):
+            label = f" (round {r + 1} of {rounds})" if rounds > 1 else ""
+            print(f"-- no map computing{label}")
+            bench_loop(srv, seconds, None)
+            done: list[float] = []
+            stop = threading.Event()
+            idle = threading.Event()
 
-        def again(result=None) -> None:
-            if result is not None:
-                done.append(time.monotonic())
-            if not stop.is_set():
-                maps.submit("bench", MapRequest(LabParams(), Axis.parse("controller.kp_nm_rad=0:6:32"),
-                                                Axis.parse("controller.kd_nm_s_rad=0:0.6:32"),
-                                                "survived"), again)
+            def again(result=None, done=done, stop=stop, idle=idle) -> None:
+                if result is not None:
+                    done.append(time.monotonic())
+                if stop.is_set():
+                    idle.set()
+                else:
+                    maps.submit("bench", request, again)
 
-        t0 = time.monotonic()
-        again()
-        print("-- Stability-tab maps (32 × 32, 4 s runs) computing back to back")
-        bench_loop(srv, seconds, None)
-        stop.set()
-        wall = time.monotonic() - t0
-        print(f"  maps finished meanwhile: {len(done)} in {wall:.0f} s "
-              f"({wall / max(len(done), 1):.1f} s per map)")
+            t0 = time.monotonic()
+            again()
+            print(f"-- Stability-tab maps (32 × 32, 4 s runs) computing back to back{label}")
+            bench_loop(srv, seconds, None)
+            stop.set()
+            wall = time.monotonic() - t0
+            print(f"  maps finished meanwhile: {len(done)} in {wall:.0f} s "
+                  f"({wall / max(len(done), 1):.1f} s per map)")
+            idle.wait(60.0)  # the map in hand finishes before the next quiet window
+            print(f"load average {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
     finally:
         maps.close()
         srv.stop()
