@@ -258,16 +258,19 @@ async def run(args) -> dict:
                 s.session_id = (await s.http.get("/api/me")).json()["session_id"] or ""
             await c.post("/api/teacher/reset-all", headers=teacher, json={"lean_deg": 0})
             procs = named_processes(proc)
+            procs["benchmark_clients"] = psutil.Process()  # the students, in this process
             process_cpu(procs)
             cpu: dict[str, list[float]] = {name: [] for name in procs}
             t0 = time.monotonic()
             first = {r["session_id"]: r["t_s"]
                      for r in (await c.get("/api/teacher/sessions", headers=teacher)).json()}
-            rss = [sum(p.memory_info().rss for p in procs.values())]  # server and children
+            rss = [sum(p.memory_info().rss for name, p in procs.items()
+                       if name != "benchmark_clients")]  # the server and its children
             scene_hz = []
             while time.monotonic() - t0 < args.seconds:
                 await asyncio.sleep(min(10.0, args.seconds / 6))
-                rss.append(sum(p.memory_info().rss for p in procs.values() if p.is_running()))
+                rss.append(sum(p.memory_info().rss for name, p in procs.items()
+                               if name != "benchmark_clients" and p.is_running()))
                 for name, v in process_cpu(procs).items():
                     cpu[name].append(v)
                 scene_hz.append((await c.get("/api/health")).json()["scene"]["achieved_hz"])

@@ -25,7 +25,7 @@ from app.runtime.loop import RealTimeLoop
 from app.runtime.registry import SessionRegistry
 from app.runtime.session import Session
 from app.runtime.worker import SimHost
-from app.viewer.governor import CpuIdle, next_rate
+from app.viewer.governor import CpuIdle
 from app.viewer.lab3d import Lab3D
 from app.viewer.panel.robot import add_robot_folder
 from app.web import viser_link
@@ -144,13 +144,13 @@ class Lab:
         The rules are ``app.viewer.governor``'s: with the bikes in this process, a loop
         busy most of its period (or busy and overrunning) slows the scenes; with the bikes
         in a process of their own, only a loop losing time on a machine short of CPU
-        (``cpu_idle``: the idle fraction over the last second) does.
+        (``cpu_idle``: the idle fraction over the last second) does, and a cut that does
+        not help is undone.
         """
         if self.lab3d is None:
             return
-        self.lab3d.set_rate_hz(next_rate(
-            self.lab3d.rate_hz, self.lab3d.max_rate_hz, new_overruns, busy_fraction,
-            shared_lock=self.simhost is None, cpu_idle=cpu_idle))
+        self.lab3d.govern(new_overruns, busy_fraction, shared_lock=self.simhost is None,
+                          cpu_idle=cpu_idle)
 
     # ---- views --------------------------------------------------------------------------
     def view(self, session, caller: Caller) -> SessionView:
