@@ -138,6 +138,20 @@ class SimPlant:
         )
         self._steps += steps
         self.t_s = self._steps * self.dt
+        lean, rate = self.world.angle_and_rate()
+        if not (math.isfinite(lean) and math.isfinite(rate) and abs(lean) < math.pi / 2):
+            self._lie_down(lean)
+
+    def _lie_down(self, lean_rad: float) -> None:
+        """The step went past lying on the ground (a blow too hard for one physics step, or
+        a state no longer finite): the bike lies where the ground stops it, at rest, fallen."""
+        side = math.copysign(1.0, lean_rad) if math.isfinite(lean_rad) else 1.0
+        steps = self.world.steps
+        self.world.reset(side * self.bike.fall_lean_deg)
+        self.world.steps = steps
+        if not math.isfinite(self.motor.current_a):
+            self.motor = MotorModel(self.motor_params, dt_s=self.world.dt)
+            self.motor.set_pins(*self._pins)
 
     def _on_sensor_due(self, t_s: float, accel_rad_s2: float) -> float:
         self.t_s = t_s
