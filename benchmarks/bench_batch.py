@@ -128,10 +128,11 @@ def agreement(n: int) -> None:
     print(f"{n} × {n} grid, {len(ps)} cells; bikelab simulate (seed 0) stands on {stands0.sum()}, "
           f"falls on {(~stands0).sum()}")
 
-    def compare(name: str, other: np.ndarray, target: str = "") -> None:
-        same = np.mean(np.isnan(other) == stands0)
-        both = ~np.isnan(other) & ~stands0
-        rel = np.abs(other[both] - t0[both]) / t0[both]
+    def compare(name: str, other: np.ndarray, target: str = "", ref: np.ndarray = t0) -> None:
+        stands = np.isnan(ref)
+        same = np.mean(np.isnan(other) == stands)
+        both = ~np.isnan(other) & ~stands
+        rel = np.abs(other[both] - ref[both]) / ref[both]
         print(f"{name}: verdict {same:.2%}{target}; fall times within 2% on "
               f"{np.mean(rel <= 0.02):.1%} of the {both.sum()} cells where both fall "
               f"(in the same control period on {np.sum(rel < 1e-9)}, largest difference "
@@ -141,6 +142,9 @@ def agreement(n: int) -> None:
         m = run_batch(ps, 5.0, 3.0, push, sensors=sensors, seed=seed)
         compare(f"batch --sensors {sensors} --seed {seed} against simulate --seed 0",
                 m["fall_time_s"], " (target >= 97%)" if seed == 0 and sensors == "noisy" else "")
+        if sensors == "noisy" and seed == 1:
+            compare("batch --sensors noisy --seed 1 against simulate --seed 1", m["fall_time_s"],
+                    ref=fall[1])
     compare("simulate --seed 1 against simulate --seed 0", fall[1])
 
 
