@@ -20,6 +20,8 @@ from sim.imu import Gy80, ImuSample, encoder_count
 from sim.motor import MotorModel, bridge_mode
 from sim.params import BikeParams, MotorParams, PhysicsParams, SensorParams
 
+GROUND_SLOP_DEG = 5.0  # how far past lying on the ground a lean may read before it is put back
+
 
 @dataclass(frozen=True, slots=True)
 class PlantState:
@@ -64,6 +66,8 @@ class SimPlant:
         self.dt = self.world.dt
         self._rate_hz = physics.rate_hz
         self._cpr = sensors.encoder.counts_per_rev
+        # Past this the chassis is in the ground: a step too large for the contact to hold.
+        self._ground_rad = math.radians(bike.fall_lean_deg + GROUND_SLOP_DEG)
         self._pins = (0, 0, 0)
         self._restart()
 
@@ -139,12 +143,12 @@ class SimPlant:
         self._steps += steps
         self.t_s = self._steps * self.dt
         lean, rate = self.world.angle_and_rate()
-        if not (math.isfinite(lean) and math.isfinite(rate) and abs(lean) < math.pi / 2):
+        if not (math.isfinite(lean) and math.isfinite(rate) and abs(lean) <= self._ground_rad):
             self._lie_down(lean)
 
     def _lie_down(self, lean_rad: float) -> None:
-        """The step went past lying on the ground (a blow too hard for one physics step, or
-        a state no longer finite): the bike lies where the ground stops it, at rest, fallen."""
+        """The step went into the ground (a blow too hard for one physics step, or a state
+        no longer finite): the bike lies where the ground stops it, at rest, fallen."""
         side = math.copysign(1.0, lean_rad) if math.isfinite(lean_rad) else 1.0
         steps = self.world.steps
         self.world.reset(side * self.bike.fall_lean_deg)
