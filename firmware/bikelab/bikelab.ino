@@ -16,15 +16,17 @@
 
 using namespace bikelab;
 
-// Pins. D2/D3 are SDA/SCL on the Micro; D7 and D0 carry interrupts for the encoder.
-static const uint8_t PIN_EN_A = 9;    // L298 ENA: PWM duty of the reaction-wheel motor
-static const uint8_t PIN_IN1 = 4;     // L298 IN1
-static const uint8_t PIN_IN2 = 5;     // L298 IN2
-static const uint8_t PIN_EN_B = 10;   // L298 ENB: the drive motor, held in free-run
-static const uint8_t PIN_IN3 = 11;
-static const uint8_t PIN_IN4 = 12;
-static const uint8_t PIN_ENC_A = 7;   // INT6
-static const uint8_t PIN_ENC_B = 0;   // read in the interrupt for the direction
+// Pins (Arduino numbering; the ports of the ATmega32U4 in brackets, written directly: the
+// Arduino core's pinMode/digitalWrite/analogWrite look each pin up in tables, ~100 cycles a
+// write and ~500 B of flash). D2/D3 are SDA/SCL on the Micro; D7 and D0 carry the encoder.
+//   D9  (PB5, OC1A)  L298 ENA: PWM duty of the reaction-wheel motor, Timer1 (8-bit phase-
+//                    correct PWM, as the core's init() sets it up for analogWrite)
+//   D4  (PD4)        L298 IN1
+//   D5  (PC6)        L298 IN2
+//   D10 (PB6)        L298 ENB: the drive motor, held low (free-run)
+//   D11 (PB7), D12 (PD6)  L298 IN3, IN4: low
+//   D7  (PE6, INT6)  encoder A
+//   D0  (PD2)        encoder B, read in the interrupt for the direction
 
 static const uint8_t ADXL345 = 0x53, L3G4200D = 0x69, HMC5883L = 0x1E;
 
@@ -36,11 +38,13 @@ static const uint8_t ADXL345 = 0x53, L3G4200D = 0x69, HMC5883L = 0x1E;
 #ifdef BIKELAB_PIL
 // USART1, interrupt-driven both ways (this driver instead of the Arduino core's Serial1,
 // whose write costs ~90 cycles a byte and blocks once its 64-byte buffer is full). A line
-// is copied into a 128-byte ring in one go, as the Micro's USB driver copies it into its
+// is copied into a 96-byte ring in one go (a TEL line or a heartbeat's answer fits, and
+// the ring has drained by the next period), as the Micro's USB driver copies it into its
 // endpoint's memory, and the transmit interrupt sends it a byte at a time (10 µs) while
 // the loop goes on.
-static const uint8_t TX_MASK = 127, RX_MASK = 63;
-static uint8_t tx_ring[TX_MASK + 1], rx_ring[RX_MASK + 1];
+static const uint8_t TX_SIZE = 96, RX_MASK = 63;
+static uint8_t tx_ring[TX_SIZE], rx_ring[RX_MASK + 1];
+static inline uint8_t tx_next(uint8_t i) { return (uint8_t)(i + 1 == TX_SIZE ? 0 : i + 1); }
 static volatile uint8_t tx_head, tx_tail, rx_head, rx_tail;
 
 ISR(USART1_RX_vect) {
@@ -52,7 +56,7 @@ ISR(USART1_UDRE_vect) {
   uint8_t t = tx_tail;
   if (t == tx_head) { UCSR1B &= (uint8_t)~_BV(UDRIE1); return; }
   UDR1 = tx_ring[t];
-  tx_tail = (uint8_t)((t + 1) & TX_MASK);
+  tx_tail = tx_next(t);
 }
 
 static void host_begin() {
@@ -73,7 +77,7 @@ static void tx_publish(uint8_t head) {  // the bytes up to head are the interrup
 __attribute__((noinline)) static void host_write(const char* data, uint8_t n) {
   uint8_t h = tx_head;
   while (n--) {
-    uint8_t next = (uint8_t)((h + 1) & TX_MASK);
+    uint8_t next = tx_next(h);
     if (next == tx_tail) {  // full (a long answer such as LIST): wait for room
       tx_publish(h);
       while (next == tx_tail) {}
@@ -169,28 +173,44 @@ static void read_sample(RawSample& s) {
 
 // The document's S1-S4 table through the L298's pins; the duty drops to zero before
 // IN1/IN2 change (bridge_writes orders the writes).
+// ENA's duty as analogWrite(9, value) sets it: 0 and 255 as a plain pin level with the PWM
+// output off, anything between as OCR1A with OC1A on.
+static void set_duty(uint8_t value) {
+  if (value == 0 || value == 255) {
+    TCCR1A &= (uint8_t)~_BV(COM1A1);
+    if (value) PORTB |= _BV(PB5); else PORTB &= (uint8_t)~_BV(PB5);
+  } else {
+    OCR1A = value;
+    TCCR1A |= _BV(COM1A1);
+  }
+}
+
 static void apply(BridgeCommand next) {
   PinWrite w[4];
   uint8_t n = bridge_writes(pins_now, next, w);
   for (uint8_t k = 0; k < n; ++k) {
-    if (w[k].pin == 0) analogWrite(PIN_EN_A, w[k].value);
-    else digitalWrite(w[k].pin == 1 ? PIN_IN1 : PIN_IN2, w[k].value ? HIGH : LOW);
+    if (w[k].pin == 0) set_duty(w[k].value);
+    else if (w[k].pin == 1) { if (w[k].value) PORTD |= _BV(PD4); else PORTD &= (uint8_t)~_BV(PD4); }
+    else if (w[k].value) PORTC |= _BV(PC6); else PORTC &= (uint8_t)~_BV(PC6);
   }
   pins_now = next;
 }
 
 void setup() {
-  pinMode(PIN_EN_A, OUTPUT);
-  pinMode(PIN_IN1, OUTPUT);
-  pinMode(PIN_IN2, OUTPUT);
-  pinMode(PIN_EN_B, OUTPUT);
-  pinMode(PIN_IN3, OUTPUT);
-  pinMode(PIN_IN4, OUTPUT);
-  analogWrite(PIN_EN_A, 0);
-  digitalWrite(PIN_EN_B, LOW);  // drive motor: free-run
-  pinMode(PIN_ENC_A, INPUT_PULLUP);
-  pinMode(PIN_ENC_B, INPUT_PULLUP);
-  EICRB = (uint8_t)((EICRB & ~(_BV(ISC61) | _BV(ISC60))) | _BV(ISC60));  // INT6 on any change
+  // Outputs, all low: ENA (and its PWM off), IN1, IN2, ENB (drive motor: free-run), IN3, IN4.
+  TCCR1A &= (uint8_t)~(_BV(COM1A1) | _BV(COM1B1));
+  PORTB &= (uint8_t)~(_BV(PB5) | _BV(PB6) | _BV(PB7));
+  PORTC &= (uint8_t)~_BV(PC6);
+  PORTD &= (uint8_t)~(_BV(PD4) | _BV(PD6));
+  DDRB |= _BV(PB5) | _BV(PB6) | _BV(PB7);
+  DDRC |= _BV(PC6);
+  DDRD |= _BV(PD4) | _BV(PD6);
+  // The encoder's inputs with their pull-ups; INT6 on either edge of A.
+  DDRE &= (uint8_t)~_BV(PE6);
+  PORTE |= _BV(PE6);
+  DDRD &= (uint8_t)~_BV(PD2);
+  PORTD |= _BV(PD2);
+  EICRB = (uint8_t)((EICRB & ~(_BV(ISC61) | _BV(ISC60))) | _BV(ISC60));
   EIFR = _BV(INTF6);
   EIMSK |= _BV(INT6);
   host_begin();

@@ -10,4 +10,5 @@
 #define strlen_P strlen
 #define strcmp_P strcmp
 #define pgm_read_byte(p) (*(const uint8_t*)(p))
+#define pgm_read_dword(p) (*(const uint32_t*)(p))
 #endif

@@ -319,8 +319,8 @@ void Robot::begin() {
   wdt_tripped_ = false;
   pass_cmd_ = BridgeCommand{0, 0, 0};
   cycle_ = 0;
-  tel_every_ = tel_phase_ = 0;
-  heard_ = tel_late_ = false;
+  tel_every_ = tel_phase_ = tel_stage_ = 0;
+  heard_ = tel_want_ = tel_waited_ = false;
   was_armed_ = true;
   cal_kind_ = 0;
   acc_have_ = 0;
@@ -624,7 +624,8 @@ void Robot::handle(uint16_t seq, uint8_t v, char* verb, char** args, uint8_t nar
     }
     tel_every_ = rate == 0 ? 0 : (uint8_t)lroundf((float)BIKELAB_RATE_HZ / rate);
     tel_phase_ = tel_every_ ? (uint8_t)(cycle_ % tel_every_) : 0;  // due when cycle % every == 0
-    tel_late_ = false;
+    tel_want_ = tel_waited_ = false;
+    tel_stage_ = 0;
     open_P("ACK", seq, PSTR("TEL"));
     word_num(tel_every_ ? (float)BIKELAB_RATE_HZ / (float)tel_every_ : 0.0f);
     end_line();
@@ -786,19 +787,18 @@ BridgeCommand Robot::tick(const RawSample& s, uint32_t now_ms) {
   else if (mode == MODE_PASS) cmd = pass_cmd_;
   else cmd = own;
 
-  // A TEL line is due when cycle % every == 0 (tel_phase_ counts it without a division).
-  // In a period that has already handled a host line (a heartbeat's answer, say) it waits
-  // for the next one, so that the two never share a period's cycles; it then carries that
-  // period's number and values.
-  bool tel_due = false;
-  if (tel_every_) {
-    if (++tel_phase_ >= tel_every_) tel_phase_ = 0;
-    tel_due = tel_phase_ == 0 || tel_late_;
-    tel_late_ = tel_due && heard_ && !tel_late_;
-    if (tel_late_) tel_due = false;
-  }
+  // A TEL line falls due when cycle % every == 0 (tel_phase_ counts it without a
+  // division). It is made over two periods, half the work in each, and a half waits a
+  // period if the period has already handled a host line (a heartbeat's answer costs
+  // about as much as a whole TEL line), so that no period carries both; at most one wait
+  // a half. The line carries the number, time and values of the period its first half
+  // ran in (the one it fell due in, unless that one waited).
+  if (tel_every_ && ++tel_phase_ >= tel_every_) { tel_phase_ = 0; tel_want_ = true; }
+  bool go = !heard_ || tel_waited_;
   heard_ = false;
   if (mode == MODE_PASS) {
+    tel_want_ = false;
+    tel_stage_ = 0;
     begin_line("RAW", cycle_);
     for (uint8_t k = 0; k < 3; ++k) { word_int(s.accel[k]); }
     for (uint8_t k = 0; k < 3; ++k) { word_int(s.gyro[k]); }
@@ -807,17 +807,35 @@ BridgeCommand Robot::tick(const RawSample& s, uint32_t now_ms) {
     word_int(cmd.in1); word_int(cmd.in2); word_int(cmd.pwm);
     word_int((armed ? 1 : 0) | (wdt_tripped_ ? 2 : 0));
     end_line();
-  } else if (tel_due) {
-    begin_line("TEL", cycle_);
-    word_int((int32_t)now_ms);
-    word_num(brain.lean_rad * 57.2957795f);
-    word_num(brain.lean_rate_rad_s * 57.2957795f);
-    word_num(brain.wheel_speed_rad_s);
-    word_num(brain.torque_nm);
-    word_int(cmd.in1); word_int(cmd.in2); word_int(cmd.pwm);
-    word_int(armed ? 1 : 0);
-    word(kModes[mode]);
-    end_line();
+  } else if (tel_stage_ || tel_want_) {
+    tel_waited_ = !go;
+    if (go && tel_stage_) {
+      begin_line("TEL", tel_cycle_);
+      word_int((int32_t)tel_ms_);
+      add(tel_text_);
+      word_num(tel_wheel_);
+      word_num(tel_torque_);
+      word_int(tel_cmd_.in1); word_int(tel_cmd_.in2); word_int(tel_cmd_.pwm);
+      word_int(tel_armed_ ? 1 : 0);
+      word(kModes[tel_mode_]);
+      end_line();
+      tel_stage_ = 0;
+    } else if (go) {
+      tel_want_ = false;
+      tel_stage_ = 1;
+      tel_cycle_ = cycle_;
+      tel_ms_ = now_ms;
+      tel_wheel_ = brain.wheel_speed_rad_s;
+      tel_torque_ = brain.torque_nm;
+      tel_cmd_ = cmd;
+      tel_armed_ = armed;
+      tel_mode_ = mode;
+      char* p = tel_text_;
+      *p++ = ' ';
+      p += format_num(p, brain.lean_rad * 57.2957795f);
+      *p++ = ' ';
+      format_num(p, brain.lean_rate_rad_s * 57.2957795f);
+    }
   }
   return cmd;
 }

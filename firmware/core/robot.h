@@ -135,7 +135,19 @@ class Robot {
   BridgeCommand pass_cmd_;
   uint16_t cycle_;
   uint8_t tel_every_, tel_phase_;  // TEL every tel_every_ periods; cycle_ % tel_every_
-  bool heard_, tel_late_;  // a host line handled since the last period; a TEL line waiting
+  // A TEL line is made in two periods (tick): the first keeps what the line says and writes
+  // its lean and rate into tel_text_, the second writes the rest and sends it.
+  bool heard_;      // a host line handled since the last period
+  bool tel_want_;   // a line has fallen due
+  bool tel_waited_; // the step under way waited one period already (for a host line)
+  uint8_t tel_stage_;  // 0: no line under way; 1: its first half done
+  uint16_t tel_cycle_;
+  uint32_t tel_ms_;
+  float tel_wheel_, tel_torque_;
+  BridgeCommand tel_cmd_;
+  bool tel_armed_;
+  uint8_t tel_mode_;
+  char tel_text_[2 * 13 + 1];  // " lean rate": a number is at most 12 characters
   bool was_armed_;
 
   // Calibration in progress: 0 none, 1 gyro, 2 accel position.

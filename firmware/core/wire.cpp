@@ -2,6 +2,8 @@
 
 #include <math.h>
 #include <string.h>
+
+#include "pgm.h"
 #ifdef __AVR__
 #include <util/crc16.h>
 #endif
@@ -63,31 +65,52 @@ static double pow10i(int e) {
   return neg ? 1.0 / r : r;
 }
 
+static const uint32_t kPow5[14] PROGMEM = {1UL, 5UL, 25UL, 125UL, 625UL, 3125UL, 15625UL, 78125UL,
+                                   390625UL, 1953125UL, 9765625UL, 48828125UL, 244140625UL,
+                                   1220703125UL};
+
 // |v| as 6 significant digits m (100000..999999) and the decimal exponent e of the first:
-// |v| ~ m·10^(e-5), rounded half to even as C's printf does. Exact, in integers, from 1e-4
-// to 1e6 (where %.6g writes no exponent): v = M·2^-s, so |v|·10^p = M·10^p / 2^s, a
-// product of at most 54 bits. False outside that range.
+// |v| ~ m·10^(e-5), rounded half to even as C's printf does. Exact, in integers, for every
+// |v| below 1e6: v = M·2^-s, so |v|·10^p = M·5^p / 2^(s-p), whose bits above the half bit
+// are the digits and whose lower bits say which way to round (M·5^p is one 32x32-bit
+// product down to 1e-8, one more for each 13 decades below). False from 1e6 up (infinity).
 static bool six_digits(float v, uint32_t* m_out, int* e_out) {
   uint32_t bits;
   memcpy(&bits, &v, 4);
   uint8_t be = (uint8_t)(bits >> 23);  // the sign bit shifted out by the cast
-  uint32_t mant = (bits & 0x7FFFFFUL) | 0x800000UL;
-  int s = 150 - be;                                   // |v| = mant / 2^s
+  if (be == 0xFF) return false;
+  uint32_t mant = bits & 0x7FFFFFUL;
+  int s = 149;
+  if (be) { mant |= 0x800000UL; s = 150 - be; }
+  else while (!(mant & 0x800000UL)) { mant <<= 1; ++s; }  // subnormal: normalised
   int e = (int)(((int32_t)(23 - s) * 1233) >> 12);    // floor(log2|v|·log10 2), at most one low
   for (uint8_t tries = 0; tries < 3; ++tries) {
     int p = 5 - e;
-    if (p < 0 || p > 9) return false;
-    union { uint64_t w; uint8_t b[12]; } n;
-    n.w = (uint64_t)mant * kPow10[9 - p];
-    n.b[8] = n.b[9] = n.b[10] = n.b[11] = 0;
-    // n / 2^(s-1) (the quotient and its half bit) by bytes, then bits: s is 4..53 here
-    uint8_t s1 = (uint8_t)(s - 1), k = (uint8_t)(s1 >> 3), sh = (uint8_t)(s1 & 7);
+    int sh = s - 1 - p;  // M·5^p / 2^sh: the quotient and its half bit
+    if (p < 0 || sh < 0) return false;
+    // M·5^p, little-endian in 32-bit limbs, 5^13 (the most a limb holds) at a time: at
+    // most 24 + 2.33·51 = 143 bits, and the read below ends by byte 19 (sh <= 121)
+    union { uint32_t l[5]; uint8_t b[20]; } n;
+    memset(&n, 0, sizeof n);
+    n.l[0] = mant;
+    uint8_t used = 1;
+    for (int q = p; q > 0; q -= 13) {
+      uint32_t f = pgm_read_dword(&kPow5[q > 13 ? 13 : q]), carry = 0;
+      for (uint8_t i = 0; i < used; ++i) {
+        uint64_t t = (uint64_t)n.l[i] * f + carry;
+        n.l[i] = (uint32_t)t;
+        carry = (uint32_t)(t >> 32);
+      }
+      if (carry) n.l[used++] = carry;
+    }
+    const uint8_t* b = n.b;  // little-endian on the AVR and on the host the tests run on
+    uint8_t k = (uint8_t)(sh >> 3), r = (uint8_t)(sh & 7);
     uint8_t sticky = 0;  // any bit below the half bit
-    for (uint8_t i = 0; i < k; ++i) sticky |= n.b[i];
+    for (uint8_t i = 0; i < k; ++i) sticky |= b[i];
     uint32_t w;
-    memcpy(&w, n.b + k, 4);
-    if (w & ((1UL << sh) - 1)) sticky = 1;
-    w >>= sh;
+    memcpy(&w, b + k, 4);
+    if (w & ((1UL << r) - 1)) sticky = 1;
+    w >>= r;
     uint32_t m = w >> 1;
     if (m >= 1000000UL) { ++e; continue; }             // e was one too small
     if ((w & 1) && (sticky || (m & 1))) ++m;           // round half to even
@@ -101,24 +124,22 @@ static bool six_digits(float v, uint32_t* m_out, int* e_out) {
 }
 
 uint8_t format_num(char* out, float value) {
-  double v = value;
   uint8_t len = 0;
-  if (v == 0.0 || !(v == v)) { out[0] = '0'; out[1] = 0; return 1; }
+  if (value == 0.0f || !(value == value)) { out[0] = '0'; out[1] = 0; return 1; }
+  float v = value;
   if (v < 0) { out[len++] = '-'; v = -v; }
+  // From 1e6 up, divided by ten until below: each division rounds, so the sixth digit can
+  // differ from C's there (a few values in a hundred). No parameter, bound or TEL value is
+  // that large; what the range check of a SET sees of one is still above every bound.
   int e = 0;
+  while (v >= 1e6f && e < 40) { v /= 10.0f; ++e; }
   uint32_t m;
-  if (!six_digits(value, &m, &e)) {
-    // Outside six_digits' range, in floating point: floor(log10(v)) by scaling a copy
-    // (log10 costs ~3,000 cycles on the AVR); near a power of ten it may be one off, which
-    // the two corrections below absorb.
-    e = 0;
-    for (float t = (float)v; t >= 10.0f && e < 40; t *= 0.1f) ++e;
-    for (float t = (float)v; t < 1.0f && e > -46; t *= 10.0f) --e;
-    double scaled = v * pow10i(5 - e);
-    m = (uint32_t)(scaled + 0.5);
-    if (m >= 1000000UL) { m = (m + 5) / 10; ++e; }
-    if (m < 100000UL) { m = (uint32_t)(v * pow10i(6 - e) + 0.5); --e; }
+  int e6;
+  if (!six_digits(v, &m, &e6)) {  // infinity
+    memcpy(out + len, "inf", 4);
+    return (uint8_t)(len + 3);
   }
+  e += e6;
   char d[6];
   digits(d, m, 6);
   int8_t last = 5;
@@ -128,10 +149,10 @@ uint8_t format_num(char* out, float value) {
     if (last > 0) { out[len++] = '.'; for (int8_t i = 1; i <= last; ++i) out[len++] = d[i]; }
     out[len++] = 'e';
     out[len++] = e < 0 ? '-' : '+';
-    int ae = e < 0 ? -e : e;
-    if (ae >= 100) out[len++] = (char)('0' + ae / 100);
-    out[len++] = (char)('0' + (ae / 10) % 10);
-    out[len++] = (char)('0' + ae % 10);
+    uint8_t ae = (uint8_t)(e < 0 ? -e : e), tens = 0;  // a float's is 45 at most
+    while (ae >= 10) { ae = (uint8_t)(ae - 10); ++tens; }
+    out[len++] = (char)('0' + tens);
+    out[len++] = (char)('0' + ae);
   } else if (e >= 0) {
     for (int8_t i = 0; i <= e; ++i) out[len++] = i <= last ? d[i] : '0';
     if (last > e) { out[len++] = '.'; for (int8_t i = (int8_t)(e + 1); i <= last; ++i) out[len++] = d[i]; }

@@ -10,8 +10,9 @@ namespace bikelab {
 uint16_t crc16_update(uint16_t crc, uint8_t byte);
 uint16_t crc16(const char* data, size_t n);
 
-// Writes v like C's "%.6g" (6 significant digits) into out (at least 16 bytes).
-// Returns the length.
+// Writes v like C's "%.6g" (6 significant digits) into out (at least 16 bytes): exactly so
+// (in integers, rounded half to even) below 1e6, the sixth digit possibly off by one above;
+// 0 for NaN and for either zero, inf for infinity. Returns the length.
 uint8_t format_num(char* out, float v);
 uint8_t format_int(char* out, int32_t v);
 

@@ -137,13 +137,14 @@ def test_largest_recoverable_push_is_within_10_percent_of_the_python_brains():
 def test_cycle_budget_per_control_period():
     """Cycles from the sensor read to the loop's next poll, plus the host lines handled, per
     5 ms period (80,000 cycles at 16 MHz), with telemetry at 50 Hz and heartbeats at 10 Hz
-    as the dashboard's robot link runs them. BENCHMARKS.md has the figures: a period that
-    sends a TEL line is over the 50% target (formatting four numbers in software floats and
-    the USART's driver), the others are under it; none may overrun."""
+    as the dashboard's robot link runs them (every 21 periods here, so that a heartbeat
+    falls on every phase of the TEL lines). BENCHMARKS.md has the figures. The target:
+    the worst period under 50%. A TEL line is made over two periods, half in each, and
+    its work never shares a period with a host line's answer; none may overrun."""
     bike = pil.PilBike(seed=4, lean_deg=1.0, telemetry_hz=50)
     try:
         for k in range(400):  # 2 s
-            if k % 20 == 0:
+            if k % 21 == 0:
                 bike.send("HB")
             bike.step()
         budget = bike.budget.summary()
@@ -162,6 +163,12 @@ def test_cycle_budget_per_control_period():
     quiet = [c for c, p, k in zip(b.control, b.protocol, b.link, strict=True) if k == 0 and p == 0]
     assert len(quiet) > 200
     assert max(quiet) < 0.5 * pil.PERIOD_CYCLES  # sensors, estimator, controller, driver
+    # A period that answered a heartbeat did no TEL work (that waited a period): its own
+    # work is a quiet period's.
+    answered = [c for c, p in zip(b.control, b.protocol, strict=True) if p > 0]
+    assert len(answered) >= 15
+    assert max(answered) < max(quiet) + 2000, (max(answered), max(quiet))
+    assert budget["max_cycles"] < 0.5 * pil.PERIOD_CYCLES, budget
     assert budget["median_cycles"] < 0.5 * pil.PERIOD_CYCLES
     # No period overruns, even with the real bus's time: the emulated TWI moves a byte in
     # 9 µs, a 400 kHz bus in 22.5 µs (27 bytes a period: +5,800 cycles on the robot).
