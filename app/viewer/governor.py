@@ -12,9 +12,9 @@ something:
   ``JITTER_OVERRUNS`` overruns this second, or busy nearly all of its period) *and* the
   machine had less than ``SHORT_IDLE`` of its CPU idle over the last second. A busy loop
   on a machine with a core to spare is left alone: the views do not slow it. The rate
-  comes back once the loop keeps time or the machine has CPU to spare again. A cut that
-  does not help (the bikes still as late with the views at the floor: the CPU went to
-  other programs) is undone and not tried again for a minute (``SceneGovernor``).
+  comes back once the loop keeps time or the machine has CPU to spare again. When other
+  programs took the CPU the views are cut all the same: the bikes come first, and the
+  views are the one thing this server can give up for them.
 """
 
 from __future__ import annotations
@@ -78,50 +78,3 @@ def next_rate(rate_hz: float, max_hz: float, new_overruns: int, busy_fraction: f
         return min(max_hz, rate_hz + STEP_HZ)
     return rate_hz
 
-
-class SceneGovernor:
-    """``next_rate`` once a second, and a check that a cut helps (bikes in their own process).
-
-    The views share the machine with other programs (a browser drawing WebGL in software
-    can take both cores). When the bikes lose time because of those, slowing the views
-    frees little for them: the class gets a choppy view and the bikes stay late. So once
-    the views have been at the floor for ``FLOOR_S`` seconds, the bikes losing time in
-    every one of them and at ``FUTILE_SHARE`` or more of the rate they lost at full speed,
-    the cut is judged futile: the views come back (``STEP_HZ`` a second) and are not cut
-    again for ``HOLD_S`` seconds; then the rules apply afresh.
-    """
-
-    FLOOR_S = 10
-    HOLD_S = 60
-    FUTILE_SHARE = 0.7
-
-    def __init__(self, max_hz: float) -> None:
-        self.max_hz = max_hz
-        self.loss_at_full = 0.0  # overruns a second, smoothed, while the views ran near full
-        self._floor: list[int] = []  # overruns of each second spent at the floor
-        self.hold_s = 0  # seconds left in which no cut is made
-        self.futile_cuts = 0  # how many times a cut was judged futile
-
-    def step(self, rate_hz: float, new_overruns: int, busy_fraction: float,
-             shared_lock: bool, cpu_idle: float | None) -> float:
-        if shared_lock:
-            return next_rate(rate_hz, self.max_hz, new_overruns, busy_fraction, True, cpu_idle)
-        if rate_hz >= 0.9 * self.max_hz:
-            self.loss_at_full += 0.2 * (new_overruns - self.loss_at_full)
-        if self.hold_s > 0:
-            self.hold_s -= 1
-            return min(self.max_hz, rate_hz + STEP_HZ)
-        new = next_rate(rate_hz, self.max_hz, new_overruns, busy_fraction, False, cpu_idle)
-        if rate_hz <= MIN_HZ and new <= MIN_HZ:
-            self._floor.append(new_overruns)
-        else:
-            self._floor.clear()
-        if len(self._floor) >= self.FLOOR_S:
-            floor = self._floor[-self.FLOOR_S:]
-            self._floor.clear()
-            still_late = all(n > JITTER_OVERRUNS for n in floor)
-            if still_late and sum(floor) / len(floor) >= self.FUTILE_SHARE * self.loss_at_full:
-                self.futile_cuts += 1
-                self.hold_s = self.HOLD_S
-                return min(self.max_hz, rate_hz + STEP_HZ)
-        return new

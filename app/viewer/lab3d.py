@@ -28,7 +28,7 @@ import viser
 
 from app.runtime.pacer import Pacer
 from app.runtime.session import Session, SessionState
-from app.viewer.governor import SceneGovernor
+from app.viewer.governor import next_rate
 from app.viewer.panel import Panel
 from app.viewer.panel.camera import DEFAULT_VIEW, VIEWS, set_view
 from app.viewer.scene import BikeScene
@@ -66,7 +66,6 @@ class Lab3D:
         self.panel_hooks = list(panel_hooks or ())
         self.period_s = 1.0 / rate_hz
         self.max_rate_hz = rate_hz
-        self.governor = SceneGovernor(rate_hz)
         self._tick_times: collections.deque[float] = collections.deque(maxlen=300)
         # The real-time loop's statistics, shown in the teacher's panel (set by the server).
         self.loop_stats: Callable[[], object] | None = None
@@ -240,17 +239,16 @@ class Lab3D:
 
     def display_stats(self) -> dict[str, float]:
         """How long a session's change took to be posed in its views (ms, median and p95
-        of the last 200), and how many cuts of the rate the governor undid as futile."""
+        of the last 200)."""
         kicks = sorted(self._kick_ms)
         return {"change_to_pose_ms_median": kicks[len(kicks) // 2] if kicks else 0.0,
-                "change_to_pose_ms_p95": kicks[int(0.95 * (len(kicks) - 1))] if kicks else 0.0,
-                "futile_cuts": float(self.governor.futile_cuts)}
+                "change_to_pose_ms_p95": kicks[int(0.95 * (len(kicks) - 1))] if kicks else 0.0}
 
     def govern(self, new_overruns: int, busy_fraction: float, shared_lock: bool,
                cpu_idle: float | None) -> None:
         """Once a second: the scene rate the governor allows (``app.viewer.governor``)."""
-        self.set_rate_hz(self.governor.step(self.rate_hz, new_overruns, busy_fraction,
-                                            shared_lock, cpu_idle))
+        self.set_rate_hz(next_rate(self.rate_hz, self.max_rate_hz, new_overruns,
+                                   busy_fraction, shared_lock, cpu_idle))
 
     def set_rate_hz(self, hz: float) -> None:
         """Change the scene's update rate (the server lowers it before a bike falls behind)."""

@@ -144,8 +144,7 @@ class Lab:
         The rules are ``app.viewer.governor``'s: with the bikes in this process, a loop
         busy most of its period (or busy and overrunning) slows the scenes; with the bikes
         in a process of their own, only a loop losing time on a machine short of CPU
-        (``cpu_idle``: the idle fraction over the last second) does, and a cut that does
-        not help is undone.
+        (``cpu_idle``: the idle fraction over the last second) does.
         """
         if self.lab3d is None:
             return

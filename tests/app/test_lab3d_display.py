@@ -57,36 +57,17 @@ def test_bikes_sharing_the_lock_slow_the_scenes_when_the_loop_is_busy():
     assert next_rate(10.0, 30.0, 0, 0.1, True, 0.0) == pytest.approx(12.0)
 
 
-def test_a_cut_that_does_not_help_the_bikes_is_undone_for_a_while():
-    g = governor.SceneGovernor(30.0)
-    rate = 30.0
-    for _ in range(5):  # at full rate the bikes lose 10 ticks a second: the CPU is short
-        rate = g.step(rate, 10, 0.5, False, 0.02)
-    assert rate < 30.0
-    seconds_at_floor = 0
-    for _ in range(40):  # ... and just as many with the views at the floor
-        rate = g.step(rate, 10, 0.5, False, 0.02)
-        seconds_at_floor += rate <= governor.MIN_HZ
-        if g.futile_cuts:
-            break
-    assert g.futile_cuts == 1 and seconds_at_floor <= g.FLOOR_S + 1
-    for _ in range(g.HOLD_S - 1):  # the views come back and stay, the bikes as late
-        rate = g.step(rate, 10, 0.5, False, 0.02)
-    assert rate == 30.0
-    for _ in range(3):  # the hold is over: the rules apply afresh
-        rate = g.step(rate, 10, 0.5, False, 0.02)
-    assert rate < 30.0
-
-
-def test_a_cut_that_helps_the_bikes_is_kept():
-    g = governor.SceneGovernor(30.0)
-    rate = 30.0
-    for _ in range(5):
-        rate = g.step(rate, 10, 0.5, False, 0.02)
-    for k in range(60):  # slower views: the bikes lose 1 tick in 3 seconds
-        rate = g.step(rate, 3 if k % 3 == 0 and rate > 8 else 0, 0.5, False, 0.02)
-    assert g.futile_cuts == 0
-    assert rate < 30.0
+def test_the_display_follows_the_governor_s_rate():
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        lab = Lab3D(server, lambda client: None, rate_hz=30.0)
+        lab.govern(10, 0.5, shared_lock=False, cpu_idle=0.01)
+        assert lab.rate_hz == pytest.approx(30.0 * governor.CUT)
+        for _ in range(30):
+            lab.govern(0, 0.5, shared_lock=False, cpu_idle=0.01)
+        assert lab.rate_hz == pytest.approx(30.0)  # never above the rate it was built for
+    finally:
+        server.stop()
 
 
 def test_cpu_idle_is_a_fraction_of_the_machine():
