@@ -6,8 +6,8 @@ Prints
   - the emulator's speed: simulated seconds per wall second, in lock-step with the body
     (and booting, with the body held);
   - the cycle budget per 5 ms control period (80,000 cycles): median and worst, with no
-    telemetry and with the dashboard's (TEL 50 Hz, HB 10 Hz), the USART driver's share, the
-    stack's high-water mark;
+    telemetry and with the dashboard's (TEL 50 Hz, HB about 10 Hz), the USART driver's
+    share, the stack's high-water mark;
   - balance: 30 s from 2° (max and RMS lean, final lean) for both brains;
   - the largest push recovered (push at 1 s, upright at 4 s, bisection), both brains, both
     directions, against the physical bound of benchmarks/push_recovery.py.
@@ -104,7 +104,8 @@ def main(argv: list[str] | None = None) -> int:
     for label, tel, hb in (("no telemetry", 0, False), ("TEL 50 Hz + HB 10 Hz", 50, True)):
         b = pil.PilBike(params, seed=args.seed, lean_deg=1.0, telemetry_hz=tel)
         for k in range(2000):  # 10 s
-            if hb and k % 20 == 0:
+            # every 21 periods (9.5 Hz): the heartbeats fall on every phase of the TEL lines
+            if hb and k % 21 == 0:
                 b.send("HB")
             b.step()
         s = b.budget.summary()

@@ -10,7 +10,8 @@
 //   R                           reset (values from the emulated EEPROM)
 //   F value                     print format_num(value) and quantize(value)
 //
-//   core_host --selftest        check the L298 write ordering and number round trips
+//   core_host --selftest        check the L298 write ordering, number round trips and
+//                               format_num against the C library's %.6g
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -72,6 +73,21 @@ static int selftest() {
     if (parse_num(t, &r)) { printf("FAIL accepted '%s'\n", t); ++failures; }
   }
   if (crc16("123456789", 9) != 0x29B1) { printf("FAIL crc16 check value\n"); ++failures; }
+  // format_num is exact below 1e6: the C library's %.6g on float32 bit patterns, every
+  // 7th subnormal and every 1009th normal number, both signs.
+  long wrong = 0;
+  for (uint32_t bits = 1; bits < 0x49742400u; bits += bits < 0x00800000u ? 7 : 1009) {
+    for (uint32_t sign = 0; sign < 2; ++sign) {
+      uint32_t b = bits | (sign << 31);
+      float v;
+      memcpy(&v, &b, 4);
+      char mine[20], libc[32];
+      format_num(mine, v);
+      snprintf(libc, sizeof libc, "%.6g", (double)v);
+      if (strcmp(mine, libc) != 0 && wrong++ < 5) printf("FAIL format %s, not %s\n", mine, libc);
+    }
+  }
+  if (wrong) ++failures;
   printf("selftest %s\n", failures ? "FAILED" : "ok");
   return failures ? 1 : 0;
 }
