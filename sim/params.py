@@ -335,6 +335,37 @@ class PhysicsParams(Section):
     )
 
 
+MIN_MOTOR_STEPS = 5  # physics steps the motor's time constant must span at least
+
+
+def motor_time_constant_s(bike: BikeParams, motor: MotorParams) -> float:
+    """τ_m = J·R/(k_t·k_e + b·R): how fast the back-EMF brakes the wheel's speed relative to
+    the frame, with J the inertia of that relative motion (the disc's spin inertia in series
+    with the frame's J_p). The physics step holds the motor's torque over a step of length h,
+    which turns the motor's time constant into h/−ln(1 − h/τ_m): 0.3% short at the default
+    robot (h/τ_m = 0.007), 10% short at h/τ_m = 0.2 (``MIN_MOTOR_STEPS``), and for h > 2·τ_m
+    the wheel's speed overshoots further each step and grows without bound."""
+    jw, jp = bike.wheel_spin_inertia_kgm2, bike.pivot_inertia_kgm2
+    damping = motor.k_t_nm_a * motor.k_e_v_s_rad + motor.viscous_friction_nm_s_rad * motor.resistance_ohm
+    return (jw * jp / (jw + jp)) * motor.resistance_ohm / damping
+
+
+def motor_steps_rule(bike: BikeParams, motor: MotorParams, rate_hz: float,
+                     multiple_hz: float = 100.0) -> str | None:
+    """Why these parameters cannot be stepped at ``rate_hz``, or None if they can (the rate
+    suggested is a whole multiple of ``multiple_hz``, the control rate)."""
+    tau = motor_time_constant_s(bike, motor)
+    if tau * rate_hz >= MIN_MOTOR_STEPS:
+        return None
+    need = MIN_MOTOR_STEPS / tau
+    at = math.ceil(need / multiple_hz) * multiple_hz
+    fix = f"raise physics.rate_hz to {at:.0f} or more, or " if at <= 10000 else ""
+    return (f"the reaction wheel is too light for its motor: the motor's time constant "
+            f"J·R/(k_t·k_e + b·R) is {tau * 1e3:.3g} ms, shorter than {MIN_MOTOR_STEPS} physics "
+            f"steps ({MIN_MOTOR_STEPS * 1e3 / rate_hz:.3g} ms at {rate_hz:g} Hz); {fix}make the "
+            f"wheel heavier or the motor weaker (smaller k_t·k_e/R)")
+
+
 def derived(bike: BikeParams, motor: MotorParams) -> dict[str, float]:
     """The quantities a learner reasons with, computed from the current parameters."""
     tau_max = motor.max_torque_nm
@@ -358,4 +389,5 @@ def derived(bike: BikeParams, motor: MotorParams) -> dict[str, float]:
         "fall_lean_deg": bike.fall_lean_deg,
         "recovery_limit_rad_s": tau_max / (jp * lam),
         "min_kp_nm_rad": mgl,
+        "motor_time_constant_s": motor_time_constant_s(bike, motor),
     }

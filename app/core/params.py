@@ -20,7 +20,14 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from control.params import ControllerParams, EstimatorParams, FirmwareParams, SafetyParams
 from control.safety import REARM_RULE, rearm_within_cutoff
-from sim.params import BikeParams, MotorParams, PhysicsParams, SensorParams, derived
+from sim.params import (
+    BikeParams,
+    MotorParams,
+    PhysicsParams,
+    SensorParams,
+    derived,
+    motor_steps_rule,
+)
 
 
 def _section(model: type[BaseModel], group: str) -> Any:
@@ -43,7 +50,7 @@ class LabParams(BaseModel):
     firmware: FirmwareParams = _section(FirmwareParams, "Stopping and watchdog")
 
     @model_validator(mode="after")
-    def _rates_are_whole_multiples(self) -> LabParams:
+    def _rules_between_fields(self) -> LabParams:
         ratio = self.physics.rate_hz / self.controller.rate_hz
         if abs(ratio - round(ratio)) > 1e-9:
             raise ValueError(
@@ -52,6 +59,9 @@ class LabParams(BaseModel):
             )
         if not rearm_within_cutoff(self.safety.rearm_deg, self.safety.tilt_cutoff_deg):
             raise ValueError(REARM_RULE)
+        if (why := motor_steps_rule(self.bike, self.motor, self.physics.rate_hz,
+                                    self.controller.rate_hz)) is not None:
+            raise ValueError(why)
         return self
 
     @property
@@ -193,7 +203,8 @@ def describe_errors(errors: list[dict[str, Any]], skip: int = 0) -> list[dict[st
         loc = ".".join(str(p) for p in e["loc"][skip:])
         info = index.get(loc)
         bounds = {"min": info.lo, "max": info.hi, "unit": info.unit} if info else {}
-        msg = f"{loc}: {e['msg']}" if loc else e["msg"]
+        text = e["msg"].removeprefix("Value error, ")  # pydantic's prefix to a rule's own words
+        msg = f"{loc}: {text}" if loc else text
         if info and info.lo is not None:
             msg += f" (allowed {info.lo} to {info.hi} {info.unit})".rstrip()
         out.append({"field": loc, "msg": msg, "type": e["type"], **bounds})

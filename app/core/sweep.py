@@ -48,6 +48,7 @@ from sim.batch import (
     discrete_linear_model,
     latch_times,
 )
+from sim.params import motor_steps_rule
 
 METRICS = {
     "survived": "",
@@ -426,6 +427,10 @@ CROSS_RULE_FIELDS = frozenset({"physics.rate_hz", "controller.rate_hz", "safety.
                                "safety.tilt_cutoff_deg"})
 
 
+# Sections whose fields enter the wheel-and-motor rule (sim.params.motor_steps_rule).
+MOTOR_RULE_SECTIONS = frozenset({"bike", "motor", "physics", "controller"})
+
+
 def _with_value(model, path: list[str], value):
     """A copy of a frozen model tree with one leaf replaced (no validation)."""
     head, *rest = path
@@ -456,7 +461,14 @@ def grid_params(base: LabParams, x: Axis, y: Axis | None) -> list[LabParams]:
     except ParamError as exc:
         raise SweepError(f"a cell's parameters were refused: {exc}") from None
     path = y.name.split(".")
-    return [_with_value(px, path, _typed(y, y.values[iy])) for iy in range(y.n) for px in xs]
+    ps = [_with_value(px, path, _typed(y, y.values[iy])) for iy in range(y.n) for px in xs]
+    if x.name.split(".")[0] in MOTOR_RULE_SECTIONS and y.name.split(".")[0] in MOTOR_RULE_SECTIONS:
+        for i, p in enumerate(ps):  # the wheel-and-motor rule, checked cell by cell (cheap)
+            why = motor_steps_rule(p.bike, p.motor, p.physics.rate_hz, p.controller.rate_hz)
+            if why is not None:
+                raise SweepError(f"a cell's parameters were refused ({x.name}="
+                                 f"{x.values[i % x.n]:g}, {y.name}={y.values[i // x.n]:g}): {why}")
+    return ps
 
 
 def sweep(base: LabParams, x: Axis, y: Axis | None = None, *, duration_s: float = 5.0,

@@ -95,6 +95,18 @@ def test_rates_that_are_not_whole_multiples_are_refused(api):
     assert api.get("/api/params").json()["physics"]["rate_hz"] == 1000
 
 
+def test_a_wheel_too_light_for_the_physics_rate_is_a_conflict_with_the_way_out(api):
+    r = api.patch("/api/params", json={"bike": {"wheel_radius_m": 0.02}})
+    msg = r.json()["detail"][0]["msg"]
+    assert r.status_code == 409 and "too light" in msg and "physics.rate_hz to 2800" in msg
+    assert api.get("/api/params").json()["bike"]["wheel_radius_m"] == 0.06
+    r = api.patch("/api/params", json={"bike": {"wheel_radius_m": 0.02},
+                                       "physics": {"rate_hz": 2800}})
+    assert r.status_code == 200
+    api.patch("/api/params", json={"bike": {"wheel_radius_m": 0.06},
+                                   "physics": {"rate_hz": 1000}})
+
+
 def test_state_has_the_documented_fields(api):
     s = api.get("/api/state").json()
     for key in ("t_s", "lean_deg", "lean_est_deg", "wheel_speed_rad_s", "pwm_duty", "in1", "in2",

@@ -114,3 +114,44 @@ def test_the_firmware_table_is_the_schema_fields_marked_for_the_firmware():
     assert kinds["controller.kind"] == ("off", "seed", "pid", "pid_wheel")
     assert "dcm" not in kinds["estimator.kind"]
     assert not any(f.name.startswith("controller.lqr_") for f in table)
+
+
+LIGHT_WHEEL = {"bike": {"wheel_radius_m": 0.02}}  # τ_m ≈ 1.9 ms: under five 1 ms steps
+
+
+def test_a_wheel_too_light_for_the_physics_step_is_refused_with_the_way_out():
+    p = LabParams()
+    with pytest.raises(ParamError) as exc:
+        apply_patch(p, LIGHT_WHEEL)
+    (err,) = exc.value.errors
+    assert err["type"] == "value_error" and err["field"] == ""
+    assert "too light for its motor" in err["msg"] and "1.91 ms" in err["msg"]
+    assert "raise physics.rate_hz to 2800" in err["msg"]  # a whole multiple of 200 Hz
+    assert not err["msg"].startswith("Value error")
+    fast = apply_patch(p, {**LIGHT_WHEEL, "physics": {"rate_hz": 2800}})
+    assert fast.derived()["motor_time_constant_s"] * fast.physics.rate_hz >= 5
+    assert p.derived()["motor_time_constant_s"] == pytest.approx(0.149, abs=0.001)
+
+
+def test_the_light_wheel_rule_holds_the_simulated_wheel_to_its_motor():
+    """The rule's reason: under it the held torque makes the wheel's speed run away; at the
+    rate the message names, the wheel stays within what its motor can reach."""
+    from app.core.simbike import SimBike
+
+    def fastest_wheel(params: LabParams) -> float:
+        bike = SimBike(params, seed=0, lean_deg=5.0)
+        fastest = 0.0
+        for _ in range(200):  # 1 s of control periods
+            bike.step()
+            fastest = max(fastest, abs(bike.plant.state().wheel_speed_rad_s))
+        return fastest
+
+    ok = apply_patch(LabParams(), {**LIGHT_WHEEL, "physics": {"rate_hz": 2800}})
+    no_load = ok.motor.no_load_speed_rad_s
+    assert 0.05 * no_load < fastest_wheel(ok) <= 1.05 * no_load
+    # What the rule refuses (a disc of 0.3 g: τ_m = 0.07 ms, a fourteenth of a step), built
+    # around the validation: the wheel's speed runs away past anything its motor can reach.
+    bad = LabParams.model_construct(**{**dict(ok), "bike": ok.bike.model_copy(update={
+        "wheel_thickness_m": 0.001, "wheel_density_kg_m3": 500.0}),
+        "physics": ok.physics.model_copy(update={"rate_hz": 1000})})
+    assert fastest_wheel(bad) > 10 * no_load

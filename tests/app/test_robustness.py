@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import math
 
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from app.core.params import LabParams, apply_patch, fields, unflatten
+from app.core.params import LabParams, ParamError, apply_patch, fields, unflatten
 from app.core.simbike import SimBike, run
 from app.runtime.session import Session
 
@@ -34,7 +34,10 @@ def parameter_sets(draw) -> LabParams:
     rearm = draw(st.floats(0.1, 20.0))
     flat["safety.rearm_deg"] = rearm
     flat["safety.tilt_cutoff_deg"] = draw(st.floats(max(1.0, rearm + 0.1), 60.0))
-    return apply_patch(LabParams(), unflatten(flat))
+    try:
+        return apply_patch(LabParams(), unflatten(flat))
+    except ParamError:  # the wheel-and-motor rule (a light wheel at a slow physics rate)
+        assume(False)
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -47,6 +50,9 @@ def test_any_accepted_parameter_set_simulates_without_nan(params, lean, push):
                   bike.brain.lean_rad, bike.brain.wheel_speed_rad_s, summary.max_abs_lean_deg):
         assert math.isfinite(value)
     assert 0 <= s.pwm <= 255 and s.in1 in (0, 1) and s.in2 in (0, 1)
+    # Finite is not enough: the wheel never outruns its motor by more than the frame's own
+    # swing (a push, a fall) can add.
+    assert abs(s.wheel_speed_rad_s) <= 1.05 * params.motor.no_load_speed_rad_s + 100.0
 
 
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])

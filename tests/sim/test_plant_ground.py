@@ -3,14 +3,18 @@
 A small, light reaction wheel (2 cm, 500 kg/m³) driven hard can spin the frame faster in
 one physics step than the ground contact can stop it; the plant then lays the bike where
 the ground holds it, at rest and fallen, instead of letting the lean run on (to hundreds of
-degrees, and on to NaN).
+degrees, and on to NaN). The schema now refuses such a wheel at any physics rate (its motor's
+time constant is under five steps), so the test builds it around the validation: the
+ground's hold is the plant's own guard, whatever reaches it.
 """
 
 from __future__ import annotations
 
 import math
 
-from app.core.params import LabParams, apply_patch
+import pytest
+
+from app.core.params import LabParams, ParamError, apply_patch, merge
 from app.core.simbike import SimBike
 from sim.plant import GROUND_SLOP_DEG
 
@@ -23,7 +27,11 @@ LIGHT_WHEEL = {"motor": {"viscous_friction_nm_s_rad": 0.0, "current_limit_a": 2.
 
 
 def test_a_light_wheel_driven_hard_leaves_the_bike_on_the_ground():
-    p = apply_patch(LabParams(), LIGHT_WHEEL)
+    with pytest.raises(ParamError, match="too light for its motor"):
+        apply_patch(LabParams(), LIGHT_WHEEL)
+    tree = merge(LabParams().model_dump(), LIGHT_WHEEL)
+    sections = {name: type(getattr(LabParams(), name)).model_validate(tree[name]) for name in tree}
+    p = LabParams.model_construct(**sections)
     bike = SimBike(p, seed=0, lean_deg=20.4)
     fall = p.bike.fall_lean_deg + GROUND_SLOP_DEG
     for i in range(int(2 * p.controller.rate_hz)):

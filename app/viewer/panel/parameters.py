@@ -268,7 +268,8 @@ class ParameterControls:
                 f"J_p = {d['pivot_inertia_kgm2']:.2e} kg·m², m·g·l = {mgl:.3f} N·m; "
                 f"falls with λ = {d['unstable_pole_rad_s']:.2f} rad/s "
                 f"({d['fall_time_constant_s'] * 1000:.0f} ms); "
-                f"I_w = {d['wheel_spin_inertia_kgm2']:.2e} kg·m²; "
+                f"I_w = {d['wheel_spin_inertia_kgm2']:.2e} kg·m², motor time constant "
+                f"τ_m = {d['motor_time_constant_s'] * 1000:.3g} ms; "
                 f"motor holds at most {d['static_max_lean_deg']:.1f}° of lean.")
 
     def _show_kp_bound(self, params: LabParams) -> None:
