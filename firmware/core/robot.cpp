@@ -249,7 +249,7 @@ void Robot::cmd_set(uint16_t seq, char** args, uint8_t nargs, float* into, bool 
   } else {
     if (!parse_num(args[1], &v)) { nak_param(seq, i, "value", 0, 0, into); return; }
     if (s.kind == KIND_INT) {
-      if (v != floorf(v)) { nak_param(seq, i, "value", 0, 0, into); return; }
+      if (!is_whole(args[1])) { nak_param(seq, i, "value", 0, 0, into); return; }
     } else {
       v = quantize(v);
     }
@@ -536,7 +536,7 @@ void Robot::handle(uint16_t seq, uint8_t v, char* verb, char** args, uint8_t nar
   if (v == V_COMMIT) {
     if (!txn_) { nak_P(seq, PSTR("COMMIT order")); return; }
     float n;
-    if (nargs != 1 || !parse_num(args[0], &n) || n != floorf(n)) { nak_P(seq, PSTR("COMMIT args")); return; }
+    if (nargs != 1 || !parse_num(args[0], &n) || !is_whole(args[0])) { nak_P(seq, PSTR("COMMIT args")); return; }
     uint8_t have = 0;
     for (uint8_t i = 0; i < BIKELAB_N_PARAMS; ++i) have += (uint8_t)((staged_mask_ >> i) & 1);
     if (n != have) {
@@ -649,7 +649,7 @@ void Robot::handle(uint16_t seq, uint8_t v, char* verb, char** args, uint8_t nar
   if (v == V_C) {
     float f[3];
     bool ok = nargs == 3;
-    for (uint8_t k = 0; ok && k < 3; ++k) ok = parse_num(args[k], &f[k]) && f[k] == floorf(f[k]);
+    for (uint8_t k = 0; ok && k < 3; ++k) ok = parse_num(args[k], &f[k]) && is_whole(args[k]);
     if (!ok) { nak_P(seq, PSTR("C args")); return; }
     if ((f[0] != 0 && f[0] != 1) || (f[1] != 0 && f[1] != 1) || f[2] < 0 || f[2] > 255) {
       nak_P(seq, PSTR("C range 0 255 PWM")); return;

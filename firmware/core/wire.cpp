@@ -208,6 +208,29 @@ bool parse_num(const char* s, float* out) {
   return true;
 }
 
+bool is_whole(const char* s) {
+  if (*s == '+' || *s == '-') ++s;
+  const char* p = s;
+  int low = 1000;  // the place of the lowest nonzero digit (units 0, tenths -1), none yet
+  while (*p >= '0' && *p <= '9') ++p;
+  for (const char* q = s; q < p; ++q)
+    if (*q != '0') low = (int)(p - q - 1);
+  if (*p == '.') {
+    int place = -1;
+    for (++p; *p >= '0' && *p <= '9'; ++p, --place)
+      if (*p != '0') low = place;
+  }
+  if (low == 1000) return true;  // zero
+  int e = 0;
+  bool eneg = false;
+  if (*p == 'e' || *p == 'E') {
+    ++p;
+    if (*p == '+' || *p == '-') eneg = *p++ == '-';
+    for (; *p >= '0' && *p <= '9'; ++p) if (e < 1000) e = e * 10 + (*p - '0');
+  }
+  return low + (eneg ? -e : e) >= 0;
+}
+
 float quantize(float v) {
   char buf[16];
   format_num(buf, v);

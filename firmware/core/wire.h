@@ -19,6 +19,10 @@ uint8_t format_int(char* out, int32_t v);
 // A finite decimal number ([+-]digits[.digits][e[+-]digits]) or false.
 bool parse_num(const char* text, float* out);
 
+// Whether a number parse_num accepted is written as a whole number (no nonzero digit below
+// the units once the exponent is applied): "-320448.0112" is not, though its float is.
+bool is_whole(const char* text);
+
 // What a 32-bit float robot holds after being sent v: v rounded to 6 significant digits,
 // so that the echoed text parses back to exactly the value in force.
 float quantize(float v);

@@ -73,6 +73,12 @@ static int selftest() {
     if (parse_num(t, &r)) { printf("FAIL accepted '%s'\n", t); ++failures; }
   }
   if (crc16("123456789", 9) != 0x29B1) { printf("FAIL crc16 check value\n"); ++failures; }
+  const char* whole[] = {"0", "-0.000", "12", "+7.000", "1.5e1", "0.25e2", "3e0", "120e-1"};
+  for (const char* t : whole)
+    if (!is_whole(t)) { printf("FAIL is_whole %s\n", t); ++failures; }
+  const char* part[] = {"-320448.0112102126", "15e-1", "0.25e1", "100.0000001", "1e-3"};
+  for (const char* t : part)
+    if (is_whole(t)) { printf("FAIL is_whole %s\n", t); ++failures; }
   // format_num is exact below 1e6: the C library's %.6g on float32 bit patterns, every
   // 7th subnormal and every 1009th normal number, both signs.
   long wrong = 0;
