@@ -7,8 +7,8 @@
 #   firmware/build.sh            -> firmware/build/avr/bikelab.hex (and .elf): the Micro's
 #   firmware/build.sh --pil      -> firmware/build/pil/bikelab.elf: the same sources with one
 #                                   flag, BIKELAB_PIL, that moves the protocol from the native
-#                                   USB Serial to Serial1 (USART1), for the AVR emulator
-#                                   (docs/firmware.md)
+#                                   USB Serial to USART1 (the sketch's own driver), for the
+#                                   AVR emulator (docs/firmware.md)
 set -eu
 HERE=$(cd "$(dirname "$0")" && pwd)
 AVR=${ARDUINO_AVR:-/usr/share/arduino/hardware/arduino/avr}
