@@ -303,6 +303,10 @@ async def run(args) -> dict:
         "slider_to_pose_ms_median": statistics.median(slider) if slider else float("nan"),
         "slider_to_pose_ms_p95": slider[int(0.95 * (len(slider) - 1))] if slider else float("nan"),
         "slider_changes_timed": len(slider),
+        # The server's own: a control change arriving -> the first pose queued after it was
+        # applied (every student's Kp changes, p95 of the last 200; /api/health).
+        "server_control_to_pose_ms_p95": health["scene"].get("control_to_pose_ms_p95",
+                                                             float("nan")),
         "bikes_fallen_at_end": fallen,
         "requests": sum(s.requests for s in students),
         "errors_5xx": sum(s.errors_5xx for s in students),
@@ -349,7 +353,7 @@ def main() -> None:
             ratio = r[k] / base[k] if base[k] else float("nan")
             print(f"{'ratio_' + k:40s} {ratio:.3f}")
     print("targets: slowest real-time factor >= 0.99, every client >= 20 Hz (60 students: 10),"
-          " no 5xx, memory flat, lab/baseline >= 0.80, slider->pose p95 <= 20 ms")
+          " no 5xx, memory flat, lab/baseline >= 0.80, slider->pose p95 <= 20 ms (server side)")
 
 
 if __name__ == "__main__":

@@ -39,6 +39,7 @@ SCENE_HZ = 30.0
 PANEL_EVERY = 3  # plots and readouts at SCENE_HZ / 3 = 10 Hz
 MAX_FAILURES = 90  # a view failing for 3 s in a row is dropped
 PUSH_MARKS = 20  # pushes remembered per session, for the plots' event marks
+EVENT_TIMEOUT_S = 2.0  # a control change not applied within this is not timed
 
 
 @dataclass
@@ -77,6 +78,10 @@ class Lab3D:
         self._dirty: set[str] = set()  # the sessions that changed since the last pass
         self._changed_at: dict[str, float] = {}  # when each first changed (perf_counter)
         self._kick_ms: collections.deque[float] = collections.deque(maxlen=200)
+        # A learner's control change: when it arrived, by session (perf_counter), and the
+        # times from it to the first pose queued after the change was applied (ms).
+        self._event_at: dict[str, float] = {}
+        self._gui_to_pose_ms: collections.deque[float] = collections.deque(maxlen=200)
         self._thread: threading.Thread | None = None
         self._started = False
         # Keyed by session id: a client may be handed a per-client view of a session.
@@ -129,6 +134,7 @@ class Lab3D:
         with client.atomic():
             scene.update(st, params.bike, params.motor.max_torque_nm)
         panel = Panel(client, session, lessons=getattr(self, "lessons", None))
+        panel.params.on_event = lambda sid=session.id: self._gui_event(sid)
         for hook in self.panel_hooks:
             try:
                 hook(client, session)
@@ -139,6 +145,11 @@ class Lab3D:
             if session.id not in self._watched:
                 self._watched[session.id] = session
                 session.listeners.append(self._session_changed)
+
+    def _gui_event(self, session_id: str) -> None:
+        """A learner moved a control of this session (it is about to be applied)."""
+        with self._lock:
+            self._event_at.setdefault(session_id, time.perf_counter())
 
     def _session_changed(self, session: Session) -> None:
         """A session listener: wake the display for it, and note a push the moment it is
@@ -215,10 +226,22 @@ class Lab3D:
                                       last_push=self._pushes.get(key), force_pose=True)
             except Exception:  # the next pass retries, and counts failures
                 continue
+        self._posed_after_change(states, changed_at, kicked=True)
+
+    def _posed_after_change(self, posed, changed_at: dict[str, float], kicked: bool) -> None:
+        """Time the changes whose sessions' views were just posed (``posed``: their ids)."""
         now = time.perf_counter()
-        for key in states:
-            if key in changed_at:
-                self._kick_ms.append(1000.0 * (now - changed_at[key]))
+        with self._lock:
+            for key in posed:
+                if key in changed_at:
+                    if kicked:
+                        self._kick_ms.append(1000.0 * (now - changed_at[key]))
+                    event = self._event_at.pop(key, None)
+                    if event is not None and now - event < EVENT_TIMEOUT_S:
+                        self._gui_to_pose_ms.append(1000.0 * (now - event))
+            for key, event in list(self._event_at.items()):
+                if now - event >= EVENT_TIMEOUT_S:  # refused, or never applied
+                    del self._event_at[key]
 
     @property
     def rate_hz(self) -> float:
@@ -233,9 +256,14 @@ class Lab3D:
         return (len(times) - 1) / (times[-1] - times[0])
 
     def scene_stats(self) -> dict[str, float]:
-        """Views, and the rate asked for and achieved (``/api/health``'s ``scene``)."""
+        """Views, the rate asked for and achieved, and the p95 of the time from a learner's
+        control change arriving to the first pose queued after it was applied (ms, the
+        last 200 changes; 0 before any), as ``/api/health``'s ``scene``."""
+        events = sorted(self._gui_to_pose_ms)
         return {"views": float(len(self.views)), "target_hz": self.rate_hz,
-                "achieved_hz": self.achieved_hz()}
+                "achieved_hz": self.achieved_hz(),
+                "control_to_pose_ms_p95": events[int(0.95 * (len(events) - 1))] if events
+                else 0.0}
 
     def display_stats(self) -> dict[str, float]:
         """How long a session's change took to be posed in its views (ms, median and p95
@@ -267,7 +295,7 @@ class Lab3D:
         views = self.views
         with self._lock:
             self._dirty.clear()  # this pass poses every view
-            self._changed_at = {}
+            changed_at, self._changed_at = self._changed_at, {}
         # Plots and readouts at 10 Hz; with a classroom connected, at 5 Hz. Views take
         # turns (view k on the passes where (tick + k) % panel_every == 0).
         panel_every = PANEL_EVERY if len(views) <= 8 else 2 * PANEL_EVERY
@@ -297,3 +325,5 @@ class Lab3D:
                                   view.client.client_id)
                 if view.failures >= MAX_FAILURES:
                     self._on_disconnect(view.client)
+        if changed_at:
+            self._posed_after_change(states, changed_at, kicked=False)

@@ -94,7 +94,9 @@ class Health(BaseModel):
     sessions: int
     loop: dict[str, float]
     scene: dict[str, float] = Field(default_factory=dict,
-                                    description="3D views: how many, and their update rate.")
+                                    description="3D views: how many, their update rate, and the "
+                                    "p95 (ms) from a learner's control change arriving to the "
+                                    "first pose sent after it was applied.")
 
 
 def _omit_defaults(schema: dict[str, Any]) -> None:

@@ -33,7 +33,7 @@ def test_health_reports_status_and_loop_statistics(api):
     for key in ("achieved_hz", "p99_period_error_ms", "overruns"):
         assert key in body["loop"]
     assert body["loop"]["tick_hz"] == 200.0 and body["loop"]["ticks"] > 0
-    assert set(body["scene"]) == {"views", "target_hz", "achieved_hz"}
+    assert set(body["scene"]) == {"views", "target_hz", "achieved_hz", "control_to_pose_ms_p95"}
 
 
 def test_get_params_returns_the_full_set(api):

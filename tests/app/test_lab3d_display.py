@@ -230,3 +230,24 @@ def test_a_change_of_torque_shows_another_prebuilt_arc_and_sends_no_points():
             probe.close()
     finally:
         server.stop()
+
+
+def test_a_slider_move_is_timed_to_the_pose_that_follows_it(slow_rig: SlowRig):
+    from viser import _messages
+
+    probe = Probe(slow_rig.server.get_port())
+    try:
+        kp = probe.wait_for(lambda _: next((m for m in probe.snapshot()
+                                            if m["type"] == "GuiSliderMessage"
+                                            and m["props"]["label"].startswith("Lean gain Kp")),
+                                           None))
+        assert slow_rig.lab.scene_stats()["control_to_pose_ms_p95"] == 0.0
+        for value in (2.7, 3.2):
+            probe.send(_messages.GuiUpdateMessage(kp["uuid"], {"value": value}))
+            probe.wait_for(lambda _, v=value: slow_rig.session.params.controller.kp_nm_rad == v)
+            time.sleep(0.3)
+        # Timed from the change's arrival to the pose after it: well under the 2 s between
+        # passes (the change wakes the display).
+        assert 0.0 < slow_rig.lab.scene_stats()["control_to_pose_ms_p95"] < 400.0
+    finally:
+        probe.close()

@@ -136,6 +136,9 @@ class ParameterControls:
         self._synced_version = -1
         self._dirty = True
         self.kp_note = self.lqr_text = self.derived = None
+        # Called as a learner's change arrives, before it is applied (the display times
+        # from it to the pose that follows the change).
+        self.on_event: Callable[[], None] | None = None
 
     # ---- building ---------------------------------------------------------------------
     def group(self, group: str) -> list[str]:
@@ -215,6 +218,8 @@ class ParameterControls:
         def on_update(event: viser.GuiEvent) -> None:
             if event.client is None:  # our own write-back, not the learner
                 return
+            if self.on_event is not None:
+                self.on_event()
             with self.lock:
                 self._apply(name, handle)
         return on_update
