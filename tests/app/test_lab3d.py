@@ -69,12 +69,11 @@ def _upright_for(probe: Probe, seconds: float, within_deg: float = 0.5) -> bool:
 def test_client_gets_the_bike_and_it_leans_with_a_push_then_stands_up(rig: Rig):
     probe = Probe(rig.port)
     try:
-        names = probe.wait_for(lambda _: {"/bike", "/bike/reaction_wheel/disc"}
-                               <= probe.node_names() and probe.node_names())
-        for part in ("/bike/chassis", "/bike/road_wheel_front", "/bike/road_wheel_rear",
-                     "/bike/motor", "/bike/imu", "/bike/ballast", "/true_up", "/est_up",
-                     "/ground"):
-            assert part in names
+        parts = {"/bike", "/bike/reaction_wheel/disc", "/bike/chassis",
+                 "/bike/road_wheel_front", "/bike/road_wheel_rear", "/bike/motor", "/bike/imu",
+                 "/bike/ballast", "/true_up", "/est_up", "/ground"}
+        # The scene comes in several frames (viser sends at most 128 messages in one).
+        probe.wait_for(lambda _: parts <= probe.node_names())
         assert _upright_for(probe, 0.5), "the bike should settle upright before the push"
 
         rig.sessions[0].push(0.05)  # to the left: positive lean

@@ -211,9 +211,11 @@ def test_a_change_of_torque_shows_another_prebuilt_arc_and_sends_no_points():
                     scene.update(st, params.bike, max_torque)
 
             pose(0.5 * max_torque)
-            probe.wait_for(lambda ms: any(m["type"] == "SetSceneNodeVisibilityMessage"
-                                          and m["name"].startswith("/bike/torque_arc/")
-                                          and m["visible"] for m in ms), timeout=3.0)
+            level = f"/bike/torque_arc/cw_{TORQUE_STEPS // 2:02d}"
+            # The whole scene has arrived (it comes in several frames), the level shown.
+            probe.wait_for(lambda ms: "/status" in probe.node_names() and any(
+                m["type"] == "SetSceneNodeVisibilityMessage" and m["name"] == level
+                and m["visible"] for m in ms), timeout=5.0)
             seen = len(probe.snapshot())
             pose(0.5 * max_torque)  # the same torque: nothing about the arc
             pose(-0.25 * max_torque)  # another: the old arc hidden, the new one shown
