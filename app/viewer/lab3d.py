@@ -11,8 +11,9 @@ readouts, all inside one ``client.atomic()`` (one WebSocket frame, one wake-up o
 viser's loop). Panels take turns (a few per pass, each at 5 to 10 Hz), so no pass is
 much longer than another. A change to a session (a slider moved, a push, a reset) wakes
 the thread at once to pose that session's views, so a learner sees the effect without
-waiting for the next pass. Sending is queueing: viser's buffers coalesce stale poses, so
-a stalled browser only misses frames and never slows a bike.
+waiting for the next pass (or for the rest of a pass under way). Sending is queueing:
+viser's buffers coalesce stale poses, so a stalled browser only misses frames and never
+slows a bike.
 """
 
 from __future__ import annotations
@@ -305,6 +306,9 @@ class Lab3D:
             except Exception:
                 self._loop_text = ""
         for k, view in enumerate(views):
+            if self._wake.is_set():  # a change while passing: its views first, not last
+                self._wake.clear()
+                self._kick()
             try:
                 key = view.session.id
                 st = states.get(key)
