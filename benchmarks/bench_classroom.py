@@ -12,6 +12,16 @@ scenes' update rate (the server's display thread passes over every view that oft
 bike lying still after a fall no longer sends), 5xx responses, the server's CPU and memory (start,
 middle, end) and the real-time loop's statistics. Loopback only, bounded in time.
 
+Student 0 also moves its Kp slider every 0.5-1 s; the run prints the time from the move to
+the next frame with its bike's pose (client side) and the server's own figure, from the
+change arriving to the first pose queued after it was applied (``/api/health``).
+
+Before the lab, the same students hold their 3D views on a bare viser server behind the
+same relay (``bare_viser.py``: the same scene objects, the same pose updates, no physics,
+no panel), and the lab's rates are printed as ratios of that baseline's.
+
+    .venv/bin/python benchmarks/bench_classroom.py --students 30 --seconds 120
+    .venv/bin/python benchmarks/bench_classroom.py --students 60 --seconds 120
     .venv/bin/python benchmarks/bench_classroom.py --students 30 --seconds 600
 """
 
