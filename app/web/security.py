@@ -7,11 +7,11 @@
   any WebSocket whose ``Origin`` is not this server's own scheme and host is refused:
   403, or close 1008 with the reason. Requests with no ``Origin`` are not from a page.
 - **Sockets per client address**, at most ``max_sockets_per_client``: close 1013.
-- **Refusals are slowed per address**: the first few WebSockets refused (here, or by a route
-  through ``slow_refusal``) in ten seconds
-  are closed at once; after that each refusal waits (half a second more per refusal, at
-  most five seconds) before it is answered, so a script that reconnects in a loop costs the
-  server a few handshakes a second, not hundreds. A waiting refusal costs no CPU.
+- **Refusals are slowed per address**: the first few refusals to one address in ten seconds
+  (WebSockets refused here or by a route through ``slow_refusal``, and this wall's HTTP
+  400, 403 and 413) are answered at once; after that each waits (half a second more per
+  refusal, at most five seconds) before it is answered, so a script that retries in a loop
+  costs the server a few requests a second, not hundreds. A waiting refusal costs no CPU.
 - **Body size**: at most ``MAX_BODY_BYTES``; more is 413, read no further: every refusal
   here closes the connection, so the rest of a refused body is never read.
 - **Headers** on every page: no framing (``X-Frame-Options``, CSP ``frame-ancestors``),
@@ -99,7 +99,7 @@ REFUSALS_WAITING_MAX = 2000  # beyond this many waiting refusals (all addresses)
 
 
 class SocketCounter:
-    """Open WebSockets per client address, and the delay before refusing one."""
+    """Open WebSockets per client address, and how long to hold a refusal to an address."""
 
     def __init__(self, per_address: int, clock: Callable[[], float] = time.monotonic) -> None:
         self.per_address = per_address
@@ -234,10 +234,16 @@ class Guard:
         finally:
             self.sockets.release(address)
 
+    async def _refuse(self, scope: Scope, send: Send, status: int, detail: str) -> None:
+        """An HTTP refusal, held as a WebSocket's is when its address keeps being refused (the
+        body meanwhile unread: the connection's flow control stops the sender)."""
+        await self.sockets.hold_refusal((scope.get("client") or ("?", 0))[0])
+        await _respond(send, status, detail)
+
     async def _http(self, scope: Scope, receive: Receive, send: Send) -> None:
         host = _header(scope, b"host")
         if not self.hosts.allowed(host):
-            await _respond(send, 400, "this host name is not allowed (BIKELAB_ALLOWED_HOSTS)")
+            await self._refuse(scope, send, 400, "this host name is not allowed (BIKELAB_ALLOWED_HOSTS)")
             return
         method = scope.get("method", "GET")
         if method not in SAFE_METHODS:
@@ -245,16 +251,16 @@ class Guard:
             fetch_site = _header(scope, b"sec-fetch-site")
             if ((origin is not None and not same_origin(origin, scope.get("scheme", "http"), host or ""))
                     or fetch_site == "cross-site"):
-                await _respond(send, 403, "cross-origin requests are refused")
+                await self._refuse(scope, send, 403, "cross-origin requests are refused")
                 return
         length = _header(scope, b"content-length")
         if length is not None and (not length.isdigit() or int(length) > self.max_body_bytes):
-            await _respond(send, 413, f"the body must be at most {self.max_body_bytes} bytes")
+            await self._refuse(scope, send, 413, f"the body must be at most {self.max_body_bytes} bytes")
             return
         if method not in SAFE_METHODS:
             body, ok = await self._read_body(receive)
             if not ok:
-                await _respond(send, 413, f"the body must be at most {self.max_body_bytes} bytes")
+                await self._refuse(scope, send, 413, f"the body must be at most {self.max_body_bytes} bytes")
                 return
             receive = _replay(body, receive)
 

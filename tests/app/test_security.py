@@ -290,6 +290,23 @@ def test_a_client_reconnecting_in_a_loop_gets_its_refusals_late(server_factory):
         s.close()
 
 
+def test_http_refusals_in_a_loop_are_slowed_too(server_factory):
+    srv = server_factory(token=TOKEN)
+    waits = []
+    for _ in range(REFUSALS_FREE + 2):
+        t0 = time.monotonic()
+        r = httpx.patch(srv.url + "/api/params", json={"controller": {"kp_nm_rad": 1.0}},
+                        headers={"Origin": "http://evil.example"}, timeout=10)
+        waits.append(time.monotonic() - t0)
+        assert r.status_code == 403 and r.headers["connection"] == "close"
+    assert max(waits[:REFUSALS_FREE]) < 0.4
+    assert waits[REFUSALS_FREE] >= 0.45 and waits[REFUSALS_FREE + 1] >= 0.95
+    # The same address's good requests are not held.
+    t0 = time.monotonic()
+    assert httpx.get(srv.url + "/api/state", timeout=10).status_code == 200
+    assert time.monotonic() - t0 < 0.4
+
+
 def test_a_route_refusing_a_relay_in_a_loop_is_slowed_too(server_factory):
     srv = server_factory(mode="per_student", token=TOKEN, trust_loopback=False)
     waits = []
