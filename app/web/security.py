@@ -6,7 +6,10 @@
 - **Origin** (against other web pages in a student's browser): a changing HTTP request or
   any WebSocket whose ``Origin`` is not this server's own scheme and host is refused:
   403, or close 1008 with the reason. Requests with no ``Origin`` are not from a page.
-- **Sockets per client address**, at most ``max_sockets_per_client``: close 1013.
+- **Sockets per client address**, at most ``max_sockets_per_client``: close 1013. The
+  telemetry sockets of one address stream at most 10 Hz per socket it may hold in all (120
+  Hz by default: four tabs at 30 Hz, two at 60); the telemetry route refuses one that would
+  go past it (1013).
 - **Refusals are slowed per address**: the first few refusals to one address in ten seconds
   (WebSockets refused here or by a route through ``slow_refusal``, and this wall's HTTP
   400, 403 and 413) are answered at once; after that each waits (half a second more per
@@ -95,6 +98,7 @@ REFUSALS_FREE = 4  # refusals per address in REFUSAL_WINDOW_S answered at once
 REFUSAL_WINDOW_S = 10.0
 REFUSAL_STEP_S = 0.5  # each refusal beyond the free ones waits this much longer ...
 REFUSAL_MAX_DELAY_S = 5.0  # ... up to this
+TELEMETRY_HZ_PER_SOCKET = 10.0  # an address's telemetry budget per socket it may hold
 REFUSALS_WAITING_MAX = 2000  # beyond this many waiting refusals (all addresses), answer at once
 
 
@@ -105,9 +109,37 @@ class SocketCounter:
         self.per_address = per_address
         self._open: dict[str, int] = {}
         self._refused: dict[str, deque[float]] = {}
+        self._telemetry: dict[str, float] = {}
         self._waiting = 0
         self._clock = clock
         self._lock = threading.Lock()
+
+    @property
+    def telemetry_hz_per_address(self) -> float:
+        """The telemetry one address may stream in all (Hz, summed over its sockets)."""
+        return TELEMETRY_HZ_PER_SOCKET * self.per_address
+
+    def take_telemetry(self, address: str, hz: float) -> float | None:
+        """Reserve ``hz`` of the address's telemetry; None (nothing taken) if that is more
+        than it has left, else what it then streams in all."""
+        with self._lock:
+            used = self._telemetry.get(address, 0.0)
+            if used + hz > self.telemetry_hz_per_address + 1e-9:
+                return None
+            self._telemetry[address] = used + hz
+            return used + hz
+
+    def give_telemetry(self, address: str, hz: float) -> None:
+        with self._lock:
+            left = self._telemetry.get(address, 0.0) - hz
+            if left > 1e-9:
+                self._telemetry[address] = left
+            else:
+                self._telemetry.pop(address, None)
+
+    def telemetry_of(self, address: str) -> float:
+        with self._lock:
+            return self._telemetry.get(address, 0.0)
 
     def refusal_delay(self, address: str) -> float:
         """Count a refusal for ``address`` and say how long to hold it before answering."""

@@ -259,6 +259,30 @@ def test_sockets_are_capped_per_client_address(server_factory):
         s.close()
 
 
+def test_an_address_telemetry_is_budgeted_by_its_socket_cap(server_factory):
+    srv = server_factory(token=TOKEN, max_sockets_per_client=3)  # 30 Hz in all
+    first = open_socket(srv, "/api/telemetry?hz=20")
+    first.recv(timeout=5)
+    code, reason = close_of(open_socket(srv, "/api/telemetry?hz=15"))
+    assert code == 1013 and "already streams 20 Hz" in reason and "at most 30" in reason
+    second = open_socket(srv, "/api/telemetry?hz=10")  # what is left
+    second.recv(timeout=5)
+    first.close()
+
+    def reopen():
+        ws = open_socket(srv, "/api/telemetry?hz=15")
+        try:
+            ws.recv(timeout=5)
+            return ws
+        except ConnectionClosed:
+            return None
+
+    third = wait_for(reopen, timeout_s=10, what="the budget freed by closing a socket",
+                     every_s=0.3)
+    for ws in (second, third):
+        ws.close()
+
+
 def test_refusals_from_one_address_are_slowed_after_the_first_few():
     clock = [100.0]
     counter = SocketCounter(1, clock=lambda: clock[0])

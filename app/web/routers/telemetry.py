@@ -3,7 +3,9 @@
 ``WS /api/telemetry?hz=30`` streams the caller's bike (``?session=<public id>`` another
 one, read-only, as the projector does). The socket only sends: a frame from the client
 larger than ``MAX_CLIENT_FRAME`` closes it (1009). It closes with 4404 when its bike is
-reaped, and 1008 with the reason when the caller may not watch that bike.
+reaped, and 1008 with the reason when the caller may not watch that bike. One client
+address streams at most 10 Hz per socket it may hold (``max_sockets_per_client``) in all:
+a socket that would take it past that is refused with 1013 and what the address streams.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from app.runtime.pacer import Pacer
 from app.web.access import Command, Refused, authorize
 from app.web.deps import BikeDep, caller_of, lab_of
 from app.web.models import CsvResponse
-from app.web.security import slow_refusal
+from app.web.security import CLOSE_TRY_LATER, slow_refusal
 
 router = APIRouter(tags=["telemetry"])
 CLOSE_GONE = 4404
@@ -88,6 +90,24 @@ async def ws_telemetry(websocket: WebSocket) -> None:
     else:
         session = registry.main
     period = 1.0 / hz
+    address = (websocket.scope.get("client") or ("?", 0))[0]
+    budget = lab.sockets.telemetry_hz_per_address
+    if lab.sockets.take_telemetry(address, hz) is None:
+        streaming = lab.sockets.telemetry_of(address)
+        await slow_refusal(websocket)
+        await websocket.close(code=CLOSE_TRY_LATER, reason=(
+            f"this address already streams {streaming:g} Hz of telemetry (at most "
+            f"{budget:g}): close a socket or ask a lower ?hz=")[:120])
+        return
+    try:
+        await _stream(websocket, lab, session, period)
+    finally:
+        lab.sockets.give_telemetry(address, hz)
+
+
+async def _stream(websocket: WebSocket, lab, session, period: float) -> None:
+    """The socket's life once admitted: a snapshot a period, until it closes or its bike is
+    reaped; frames from the client are drained (and a large one closes it)."""
 
     async def drain() -> None:
         while True:
