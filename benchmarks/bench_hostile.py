@@ -36,6 +36,7 @@ import socket
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 
 import httpx
@@ -280,8 +281,10 @@ async def phase(name: str, seconds: float, students: list[Student], admin: httpx
 async def run(args) -> list[dict]:
     port = free_port()
     env = dict(os.environ, BIKELAB_TOKEN=TOKEN, BIKELAB_MODE="per_student")
+    # The server's log goes to a file (a pipe nobody reads would stop the server once full);
+    # what it logged is printed at the end: a traceback there is a finding.
     server = subprocess.Popen([sys.executable, "-m", "app.cli", "serve", "--port", str(port)],
-                              env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                              env=env, stdout=subprocess.DEVNULL, stderr=args.server_log)
     proc = psutil.Process(server.pid)
     try:
         async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{port}", timeout=10) as admin:
@@ -338,7 +341,15 @@ def main() -> None:
         asyncio.run(hostile_child(int(args.hostile_child[0]), float(args.hostile_child[1]),
                                   args.attacks))
         return
-    results = asyncio.run(run(args))
+    with tempfile.TemporaryFile("w+") as log:
+        args.server_log = log
+        results = asyncio.run(run(args))
+        log.seek(0)
+        logged = log.read()
+    tracebacks = logged.count("Traceback (most recent call last)")
+    print(f"server log: {len(logged.splitlines())} lines, {tracebacks} tracebacks")
+    if logged.strip():
+        print("  " + "\n  ".join(logged.strip().splitlines()[:20]))
     keys = ("state_latency_ms_median", "state_latency_ms_p90", "reads", "read_errors",
             "loop_hz_median",
             "real_time_factor_min", "real_time_factor_median", "server_cpu_pct", "worker_cpu_pct",

@@ -28,6 +28,7 @@ browser's ``onclose`` sees why (1008 policy, 1013 try again later), not a bare 4
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import ipaddress
 import threading
 import time
@@ -35,6 +36,8 @@ from collections import deque
 from collections.abc import Awaitable, Callable, MutableMapping
 from typing import Any
 from urllib.parse import urlsplit
+
+from starlette.websockets import WebSocketDisconnect
 
 from app.web.seats import SEAT_COOKIE
 
@@ -349,10 +352,19 @@ async def slow_refusal(websocket: Any) -> None:
         await counter.hold_refusal((websocket.scope.get("client") or ("?", 0))[0])
 
 
+async def close_refused(websocket: Any, code: int, reason: str) -> None:
+    """Close an accepted WebSocket with ``code`` and ``reason``, held as ``slow_refusal``
+    says; a client that left meanwhile is no error."""
+    await slow_refusal(websocket)
+    with contextlib.suppress(WebSocketDisconnect, RuntimeError, OSError):
+        await websocket.close(code=code, reason=reason[:120])
+
+
 async def refuse_socket_after_connect(websocket: Any, code: int, reason: str) -> None:
     """The same as ``refuse_socket``, for a route holding a Starlette WebSocket; slowed per
-    address as the wall's own refusals are."""
+    address as the wall's own refusals are; a client that left meanwhile is no error."""
     await slow_refusal(websocket)
-    await websocket.accept(
-        subprotocol=first_subprotocol(websocket.headers.get("sec-websocket-protocol")))
-    await websocket.close(code=code, reason=reason[:120])
+    with contextlib.suppress(WebSocketDisconnect, RuntimeError, OSError):
+        await websocket.accept(
+            subprotocol=first_subprotocol(websocket.headers.get("sec-websocket-protocol")))
+        await websocket.close(code=code, reason=reason[:120])

@@ -24,6 +24,7 @@ from websockets.exceptions import ConnectionClosed
 
 from app.web.security import (
     REFUSAL_MAX_DELAY_S,
+    REFUSAL_STEP_S,
     REFUSAL_WINDOW_S,
     REFUSALS_FREE,
     SocketCounter,
@@ -281,6 +282,20 @@ def test_an_address_telemetry_is_budgeted_by_its_socket_cap(server_factory):
                      every_s=0.3)
     for ws in (second, third):
         ws.close()
+
+
+def test_a_client_that_leaves_during_a_held_refusal_costs_no_traceback(server_factory, caplog,
+                                                                        capfd):
+    caplog.set_level(logging.WARNING)
+    srv = server_factory(token=TOKEN, max_sockets_per_client=1)  # 10 Hz of telemetry
+    for _ in range(REFUSALS_FREE):  # the free ones, answered at once
+        close_of(open_socket(srv, "/api/telemetry?hz=20"))
+    for path in ("/api/telemetry?hz=20", "/api/telemetry?session=nope", "/api/telemetry?hz=99"):
+        open_socket(srv, path).close()  # gone before the held refusal is answered
+    time.sleep(2.5 * REFUSAL_STEP_S + 0.5)
+    out, err = capfd.readouterr()
+    assert "Traceback" not in out + err + caplog.text
+    assert httpx.get(srv.url + "/api/health", timeout=5).status_code == 200
 
 
 def test_refusals_from_one_address_are_slowed_after_the_first_few():

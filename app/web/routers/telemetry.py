@@ -24,7 +24,7 @@ from app.runtime.pacer import Pacer
 from app.web.access import Command, Refused, authorize
 from app.web.deps import BikeDep, caller_of, lab_of
 from app.web.models import CsvResponse
-from app.web.security import CLOSE_TRY_LATER, slow_refusal
+from app.web.security import CLOSE_TRY_LATER, close_refused
 
 router = APIRouter(tags=["telemetry"])
 CLOSE_GONE = 4404
@@ -67,8 +67,7 @@ async def ws_telemetry(websocket: WebSocket) -> None:
     except ValueError:
         hz = float("nan")
     if not (math.isfinite(hz) and 1 <= hz <= 60):
-        await slow_refusal(websocket)
-        await websocket.close(code=1008, reason="hz must be between 1 and 60")
+        await close_refused(websocket, 1008, "hz must be between 1 and 60")
         return
     caller = caller_of(websocket)
     wanted = websocket.query_params.get("session")
@@ -76,14 +75,12 @@ async def ws_telemetry(websocket: WebSocket) -> None:
     if wanted:
         session = registry.get(wanted)
         if session is None:
-            await slow_refusal(websocket)
-            await websocket.close(code=CLOSE_GONE, reason="no such bike")
+            await close_refused(websocket, CLOSE_GONE, "no such bike")
             return
         try:
             authorize(caller, lab.rules.policy(), Command.READ, session.id)
         except Refused as exc:
-            await slow_refusal(websocket)
-            await websocket.close(code=1008, reason=str(exc)[:120])
+            await close_refused(websocket, 1008, str(exc))
             return
     elif registry.mode == "per_student" and caller.owns is not None:
         session = registry.get(caller.owns) or registry.main
@@ -94,10 +91,9 @@ async def ws_telemetry(websocket: WebSocket) -> None:
     budget = lab.sockets.telemetry_hz_per_address
     if lab.sockets.take_telemetry(address, hz) is None:
         streaming = lab.sockets.telemetry_of(address)
-        await slow_refusal(websocket)
-        await websocket.close(code=CLOSE_TRY_LATER, reason=(
-            f"this address already streams {streaming:g} Hz of telemetry (at most "
-            f"{budget:g}): close a socket or ask a lower ?hz=")[:120])
+        await close_refused(websocket, CLOSE_TRY_LATER,
+                            f"this address already streams {streaming:g} Hz of telemetry (at "
+                            f"most {budget:g}): close a socket or ask a lower ?hz=")
         return
     try:
         await _stream(websocket, lab, session, period)
