@@ -13,7 +13,7 @@
 - **Refusals are slowed per address**: the first few refusals to one address in ten seconds
   (WebSockets refused here or by a route through ``slow_refusal``, and this wall's HTTP
   400, 403 and 413) are answered at once; after that each waits (half a second more per
-  refusal, at most five seconds) before it is answered, so a script that retries in a loop
+  refusal, at most thirty seconds) before it is answered, so a script that retries in a loop
   costs the server a few requests a second, not hundreds. A waiting refusal costs no CPU.
 - **Body size**: at most ``MAX_BODY_BYTES``; more is 413, read no further: every refusal
   here closes the connection, so the rest of a refused body is never read.
@@ -100,7 +100,7 @@ def same_origin(origin: str, scheme: str, host_header: str) -> bool:
 REFUSALS_FREE = 4  # refusals per address in REFUSAL_WINDOW_S answered at once
 REFUSAL_WINDOW_S = 10.0
 REFUSAL_STEP_S = 0.5  # each refusal beyond the free ones waits this much longer ...
-REFUSAL_MAX_DELAY_S = 5.0  # ... up to this
+REFUSAL_MAX_DELAY_S = 30.0  # ... up to this
 TELEMETRY_HZ_PER_SOCKET = 10.0  # an address's telemetry budget per socket it may hold
 REFUSALS_WAITING_MAX = 2000  # beyond this many waiting refusals (all addresses), answer at once
 

@@ -301,7 +301,7 @@ def test_a_client_that_leaves_during_a_held_refusal_costs_no_traceback(server_fa
 def test_refusals_from_one_address_are_slowed_after_the_first_few():
     clock = [100.0]
     counter = SocketCounter(1, clock=lambda: clock[0])
-    delays = [counter.refusal_delay("10.0.0.7") for _ in range(16)]
+    delays = [counter.refusal_delay("10.0.0.7") for _ in range(80)]
     assert delays[:REFUSALS_FREE] == [0.0] * REFUSALS_FREE
     assert delays[REFUSALS_FREE:REFUSALS_FREE + 3] == [0.5, 1.0, 1.5]
     assert max(delays) == REFUSAL_MAX_DELAY_S
