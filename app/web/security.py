@@ -105,6 +105,15 @@ TELEMETRY_HZ_PER_SOCKET = 10.0  # an address's telemetry budget per socket it ma
 REFUSALS_WAITING_MAX = 2000  # beyond this many waiting refusals (all addresses), answer at once
 
 
+def _take_back(table: dict[str, Any], address: str, amount: float) -> None:
+    """Give ``amount`` of what ``address`` holds back; forget the address at nothing."""
+    left = table.get(address, 0) - amount
+    if left > 1e-9:
+        table[address] = left
+    else:
+        table.pop(address, None)
+
+
 class SocketCounter:
     """Open WebSockets per client address, and how long to hold a refusal to an address."""
 
@@ -134,11 +143,7 @@ class SocketCounter:
 
     def give_telemetry(self, address: str, hz: float) -> None:
         with self._lock:
-            left = self._telemetry.get(address, 0.0) - hz
-            if left > 1e-9:
-                self._telemetry[address] = left
-            else:
-                self._telemetry.pop(address, None)
+            _take_back(self._telemetry, address, hz)
 
     def telemetry_of(self, address: str) -> float:
         with self._lock:
@@ -182,11 +187,7 @@ class SocketCounter:
 
     def release(self, address: str) -> None:
         with self._lock:
-            n = self._open.get(address, 0) - 1
-            if n > 0:
-                self._open[address] = n
-            else:
-                self._open.pop(address, None)
+            _take_back(self._open, address, 1)
 
     def open_for(self, address: str) -> int:
         with self._lock:

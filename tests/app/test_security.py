@@ -237,6 +237,16 @@ def test_the_docker_image_sets_loopback_untrusted_and_that_makes_loopback_a_stud
     assert httpx.get(srv.url + "/api/teacher/sessions").status_code == 401
 
 
+def streaming_socket(srv, path: str):
+    """A socket at ``path`` that streams, or None if the server closed it."""
+    ws = open_socket(srv, path)
+    try:
+        ws.recv(timeout=5)
+        return ws
+    except ConnectionClosed:
+        return None
+
+
 # ---- 7. Sockets per client ------------------------------------------------------------------
 def test_sockets_are_capped_per_client_address(server_factory):
     srv = server_factory(token=TOKEN, max_sockets_per_client=5)
@@ -247,15 +257,8 @@ def test_sockets_are_capped_per_client_address(server_factory):
     assert code == 1013 and "too many" in reason
     socks.pop().close()
 
-    def reopen():
-        ws = open_socket(srv, "/api/telemetry?hz=1")
-        try:
-            ws.recv(timeout=5)
-            return ws
-        except ConnectionClosed:
-            return None
-
-    again = wait_for(reopen, timeout_s=5, what="a socket freed by closing one", every_s=0.3)
+    again = wait_for(lambda: streaming_socket(srv, "/api/telemetry?hz=1"), timeout_s=5,
+                     what="a socket freed by closing one", every_s=0.3)
     for s in (*socks, again):
         s.close()
 
@@ -270,16 +273,8 @@ def test_an_address_telemetry_is_budgeted_by_its_socket_cap(server_factory):
     second.recv(timeout=5)
     first.close()
 
-    def reopen():
-        ws = open_socket(srv, "/api/telemetry?hz=15")
-        try:
-            ws.recv(timeout=5)
-            return ws
-        except ConnectionClosed:
-            return None
-
-    third = wait_for(reopen, timeout_s=10, what="the budget freed by closing a socket",
-                     every_s=0.3)
+    third = wait_for(lambda: streaming_socket(srv, "/api/telemetry?hz=15"), timeout_s=10,
+                     what="the budget freed by closing a socket", every_s=0.3)
     for ws in (second, third):
         ws.close()
 
