@@ -21,6 +21,7 @@ of the command pipe closes, or its parent process is gone).
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import gc
 import itertools
 import os
@@ -47,6 +48,7 @@ from control.calibration import Calibration
 STATS_EVERY_S = 0.5
 CREATE_TIMEOUT_S = 30.0
 COMMAND_TIMEOUT_S = 5.0
+DATA_PIPE_BYTES = 1 << 20
 _EMPTY = np.empty((0, WIDTH))
 
 
@@ -94,7 +96,7 @@ class _Worker:
         self.hosted: list[tuple[str, _Hosted]] = []
         self.order: list[InProcessRunner] = []
         self.done: list[tuple[int, Any]] = []  # acknowledgements of commands just applied
-        self.due: list[tuple[int, Any]] = []  # ... sent after one more tick has run
+        self.due: list[tuple[int, Any]] = []  # ... of those applied before this tick began
         self.done_lock = threading.Lock()
         self.loop = RealTimeLoop(self._ticked)
         self.parent = os.getppid()
@@ -102,6 +104,11 @@ class _Worker:
         self.alive = True
 
     def _ticked(self) -> list:
+        """The loop's list for this tick, read as the tick begins: the commands applied by
+        now are run by this tick, so their acknowledgements go with its batch."""
+        with self.done_lock:
+            self.due.extend(self.done)
+            self.done = []
         return [*self.order, self]
 
     def tick(self, period: float) -> int:
@@ -115,7 +122,7 @@ class _Worker:
                 heads.append((sid, len(out), restarted))
                 rows.extend(out)
         with self.done_lock:
-            acks, self.due, self.done = self.due, self.done, []
+            acks, self.due = self.due, []
         stats = None
         now = time.monotonic()
         if now >= self.next_stats:
@@ -207,6 +214,10 @@ class SimHost:
             return
         cmd_recv, cmd_send = Pipe(duplex=False)
         data_recv, data_send = Pipe(duplex=False)
+        # Room for a second of batches: the loop never waits on a server busy elsewhere
+        # (Linux; the default 64 KiB is about 13 ticks of a classroom's rows).
+        with contextlib.suppress(AttributeError, OSError):
+            fcntl.fcntl(data_send.fileno(), fcntl.F_SETPIPE_SZ, DATA_PIPE_BYTES)
         fds = (cmd_recv.fileno(), data_send.fileno())
         self._proc = subprocess.Popen(
             [sys.executable, "-c", f"from app.runtime.worker import _worker_main; _worker_main{fds}"],
@@ -272,7 +283,7 @@ class SimHost:
         return Session(params, seed=seed, session_id=sid, runner=runner)
 
     def command(self, msg: tuple, timeout: float = COMMAND_TIMEOUT_S) -> Any:
-        """Send one command and wait until the worker has applied it and ticked once more."""
+        """Send one command and wait until the worker has applied it and run a tick after it."""
         if self._proc is None:
             raise HostError("the bikes' process is not running")
         seq = next(self._seq)
