@@ -42,6 +42,24 @@ class LoopStats:
         return dict(self.__dict__)
 
 
+def raise_priority() -> None:
+    """Ask the OS to wake the calling thread ahead of other programs (where allowed).
+
+    A real-time (FIFO) policy lets the thread preempt a busy browser, or the process's
+    other threads, the moment it has work. Only for threads that sleep between short
+    pieces of work: the loop, and the threads carrying its rows and commands. Without the
+    right to that, a lower nice value; without that either, normal priority.
+    """
+    tid = threading.get_native_id()
+    try:
+        os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(10))
+        return
+    except (AttributeError, OSError):
+        pass
+    with contextlib.suppress(AttributeError, OSError):
+        os.setpriority(os.PRIO_PROCESS, tid, -10)
+
+
 class RealTimeLoop:
     """A thread calling ``tick(period_s)`` on each session at a fixed wall rate."""
 
@@ -76,25 +94,8 @@ class RealTimeLoop:
     def running(self) -> bool:
         return self._thread is not None and self._thread.is_alive()
 
-    @staticmethod
-    def _raise_priority() -> None:
-        """Ask the OS to wake this thread ahead of other programs (where allowed).
-
-        A real-time (FIFO) policy lets the loop preempt a busy browser the moment its
-        deadline comes; the thread sleeps between ticks, so it cannot hog a core. Without
-        the right to that, a lower nice value; without that either, normal priority.
-        """
-        tid = threading.get_native_id()
-        try:
-            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(10))
-            return
-        except (AttributeError, OSError):
-            pass
-        with contextlib.suppress(AttributeError, OSError):
-            os.setpriority(os.PRIO_PROCESS, tid, -10)
-
     def _run(self) -> None:
-        self._raise_priority()
+        raise_priority()
         period = self.period_s
         clock = time.perf_counter
         # No spinning while waiting: the CPU is shared with viser.

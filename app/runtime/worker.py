@@ -39,7 +39,7 @@ import numpy as np
 from app.core.actions import Action
 from app.core.params import LabParams
 from app.core.row import WIDTH
-from app.runtime.loop import LoopStats, RealTimeLoop
+from app.runtime.loop import LoopStats, RealTimeLoop, raise_priority
 from app.runtime.runner import SIM_COMMANDS, InProcessRunner, RowSink
 from app.runtime.session import Session
 from app.runtime.status import SIMULATED, LinkInfo
@@ -163,6 +163,7 @@ class _Worker:
     def run(self) -> None:
         sys.setswitchinterval(0.001)
         self.loop.start()
+        raise_priority()  # a command is applied the moment it comes, between two ticks
         gc.freeze()
         while self.alive:
             try:
@@ -318,6 +319,7 @@ class SimHost:
             slot[0].set()
 
     def _receive(self) -> None:
+        raise_priority()  # each batch taken as it comes, ahead of the display and the API
         data = self._data
         width = WIDTH
         while True:
