@@ -11,7 +11,8 @@ readouts, all inside one ``client.atomic()`` (one WebSocket frame, one wake-up o
 viser's loop). Panels take turns (a few per pass, each at 5 to 10 Hz), so no pass is
 much longer than another. A change to a session (a slider moved, a push, a reset) wakes
 the thread at once to pose that session's views, so a learner sees the effect without
-waiting for the next pass (or for the rest of a pass under way). Sending is queueing:
+waiting for the next pass (or for the rest of a pass under way); a learner's own control
+change is posed by its callback the moment it is applied, without that wake-up. Sending is queueing:
 viser's buffers coalesce stale poses, so a stalled browser only misses frames and never
 slows a bike.
 """
@@ -23,7 +24,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import viser
 
@@ -52,6 +53,9 @@ class ClientView:
     scene: BikeScene
     panel: Panel
     failures: int = 0  # consecutive failed updates
+    # Held while this view is being updated: the display thread and a learner's own
+    # callback (which poses the change it just applied) never interleave their batches.
+    lock: threading.Lock = field(default_factory=threading.Lock)
 
 
 class Lab3D:
@@ -136,6 +140,7 @@ class Lab3D:
             scene.update(st, params.bike, params.motor.max_torque_nm)
         panel = Panel(client, session, lessons=getattr(self, "lessons", None))
         panel.params.on_event = lambda sid=session.id: self._gui_event(sid)
+        panel.params.on_applied = lambda sid=session.id: self._gui_applied(sid)
         for hook in self.panel_hooks:
             try:
                 hook(client, session)
@@ -151,6 +156,17 @@ class Lab3D:
         """A learner moved a control of this session (it is about to be applied)."""
         with self._lock:
             self._event_at.setdefault(session_id, time.perf_counter())
+
+    def _gui_applied(self, session_id: str) -> None:
+        """A learner's change was just applied, in the callback's own thread: pose that
+        session's views here and now rather than wait for the display thread to wake
+        (whichever comes first poses it; the other finds nothing left to do)."""
+        with self._lock:
+            if session_id not in self._changed_at:  # refused, unchanged, or posed already
+                return
+            self._dirty.discard(session_id)
+            changed_at = {session_id: self._changed_at.pop(session_id)}
+        self._pose_changed({session_id}, changed_at)
 
     def _session_changed(self, session: Session) -> None:
         """A session listener: wake the display for it, and note a push the moment it is
@@ -210,8 +226,11 @@ class Lab3D:
         with self._lock:
             dirty, self._dirty = self._dirty, set()
             changed_at, self._changed_at = self._changed_at, {}
-        if not dirty:
-            return
+        if dirty:
+            self._pose_changed(dirty, changed_at)
+
+    def _pose_changed(self, dirty: set[str], changed_at: dict[str, float]) -> None:
+        """Pose the views of the sessions in ``dirty`` (scene only), and time them."""
         states: dict[str, SessionState] = {}
         for view in self.views:
             key = view.session.id
@@ -222,7 +241,7 @@ class Lab3D:
                 if st is None:
                     st = states[key] = view.session.state()
                 params = view.session.params
-                with view.client.atomic():
+                with view.lock, view.client.atomic():
                     view.scene.update(st, params.bike, params.motor.max_torque_nm,
                                       last_push=self._pushes.get(key), force_pose=True)
             except Exception:  # the next pass retries, and counts failures
@@ -315,7 +334,7 @@ class Lab3D:
                 if st is None:
                     st = states[key] = view.session.state()
                 params = view.session.params
-                with view.client.atomic():  # one batch (one frame) per view per pass
+                with view.lock, view.client.atomic():  # one batch (one frame) per view per pass
                     view.scene.update(st, params.bike, params.motor.max_torque_nm,
                                       last_push=self._pushes.get(key))
                     if (tick + k) % panel_every == 0:

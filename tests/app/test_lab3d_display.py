@@ -253,3 +253,28 @@ def test_a_slider_move_is_timed_to_the_pose_that_follows_it(slow_rig: SlowRig):
         assert 0.0 < slow_rig.lab.scene_stats()["control_to_pose_ms_p95"] < 400.0
     finally:
         probe.close()
+
+
+def test_a_slider_move_is_posed_by_its_own_callback_without_the_display_thread(
+        slow_rig: SlowRig):
+    from viser import _messages
+
+    slow_rig.lab._kick = lambda: None  # the display thread's wake-up does nothing now
+    probe = Probe(slow_rig.server.get_port())
+    try:
+        kp = probe.wait_for(lambda _: next((m for m in probe.snapshot()
+                                            if m["type"] == "GuiSliderMessage"
+                                            and m["props"]["label"].startswith("Lean gain Kp")),
+                                           None))
+        time.sleep(2.2)
+        for value in (2.7, 3.2):
+            sent = time.monotonic()
+            probe.send(_messages.GuiUpdateMessage(kp["uuid"], {"value": value}))
+            probe.wait_for(lambda _, sent=sent: _poses_after(probe, sent), timeout=3.0)
+            # Passes come every 2 s and the wake-up is gone: only the callback, posing
+            # the change it applied, answers this soon.
+            assert _poses_after(probe, sent)[0] - sent < 0.4
+            time.sleep(0.3)
+        assert 0.0 < slow_rig.lab.scene_stats()["control_to_pose_ms_p95"] < 400.0
+    finally:
+        probe.close()

@@ -139,6 +139,9 @@ class ParameterControls:
         # Called as a learner's change arrives, before it is applied (the display times
         # from it to the pose that follows the change).
         self.on_event: Callable[[], None] | None = None
+        # Called once it has been applied (outside this panel's lock): the display poses
+        # it at once, in the callback's thread.
+        self.on_applied: Callable[[], None] | None = None
 
     # ---- building ---------------------------------------------------------------------
     def group(self, group: str) -> list[str]:
@@ -222,6 +225,8 @@ class ParameterControls:
                 self.on_event()
             with self.lock:
                 self._apply(name, handle)
+            if self.on_applied is not None:
+                self.on_applied()
         return on_update
 
     def _apply(self, name: str, handle) -> None:
