@@ -8,7 +8,8 @@ a second, timing each read.
 
 Phases of ``--seconds`` each, quiet and hostile in turn (``--rounds`` pairs, then a last
 quiet one), so that drift in the machine's load hits both. In a hostile phase one client
-(127.0.0.99, in a process of its own) meanwhile:
+(127.0.0.99, in a process of its own, started and its interpreter up before the phase's
+clock starts; every figure is of the phase's own seconds) meanwhile:
 - keeps trying to hold 200 telemetry sockets at 60 Hz and 50 relay connections (the
   per-address cap closes all but a few at once, with 1013);
 - sends bodies of 10 MB to /api/params and /api/preset, back to back (refused with 413
@@ -18,8 +19,9 @@ It prints, per phase, the students' /api/state latency (median, p90), the real-t
 achieved rate (from /api/health), the students' bikes' real-time factor (simulated time
 over wall time), the CPU the server and the bikes' worker used (percent of one core: the
 hostile client's cost, which a loaded machine blurs less than latency), and what the
-hostile client got; then the hostile phases against the
-quiet ones (the median over phases of each figure), with the target: within 10%.
+hostile client got; then each hostile phase against the mean of the quiet phases either
+side of it (the machine's own drift cancels), the median of those changes against the
+target (within 10%), and, beside it, the medians of the phases.
 
     .venv/bin/python benchmarks/bench_hostile.py --seconds 20 --rounds 2
 """
@@ -30,7 +32,6 @@ import argparse
 import asyncio
 import contextlib
 import os
-import resource
 import signal
 import socket
 import statistics
@@ -50,6 +51,7 @@ TOKEN = "hostile-bench-Zq7xLp3mVt9K"
 STUDENTS = 10
 HOSTILE = "127.0.0.99"
 ATTACKS = frozenset({"sockets", "relays", "bodies"})
+CHILD_OVERLAP_S = 3.0  # the hostile client goes on this long after its phase has ended
 
 
 def free_port() -> int:
@@ -196,11 +198,14 @@ class Hostile:
 
 async def hostile_child(port: int, seconds: float, attacks: frozenset[str] = ATTACKS) -> None:
     """The hostile client, in a process of its own (its own interpreter and event loop, as
-    another machine would be): runs for ``seconds`` and prints what it got as JSON."""
+    another machine would be): says "ready" once its interpreter is up, attacks for
+    ``seconds`` (the phase, and a little more, so that it is attacking until the phase
+    ends) and prints what it got as JSON."""
+    print("ready", flush=True)
     hostile = Hostile(port)
     stop = asyncio.Event()
     tasks = hostile.tasks(stop, attacks)
-    await asyncio.sleep(seconds)
+    await asyncio.sleep(seconds + CHILD_OVERLAP_S)
     stop.set()
     await asyncio.gather(*tasks, return_exceptions=True)
     print(msgspec.json.encode(hostile.counts).decode(), flush=True)
@@ -229,22 +234,34 @@ def cpu_s(server: psutil.Process) -> tuple[float, float]:
     return used(server), sum(used(c) for c in server.children())
 
 
+def cpu_of(proc: psutil.Process | None) -> float:
+    """CPU seconds (user + system) a process has used so far (0 for none)."""
+    if proc is None:
+        return 0.0
+    t = proc.cpu_times()
+    return t.user + t.system
+
+
 async def phase(name: str, seconds: float, students: list[Student], admin: httpx.AsyncClient,
                 hostile: bool, server: psutil.Process, attacks: frozenset[str] = ATTACKS) -> dict:
+    child = child_proc = None
+    if hostile:  # started, and its interpreter up, before the phase's clock starts
+        child = await asyncio.create_subprocess_exec(
+            sys.executable, __file__, "--hostile-child", str(admin.base_url.port), str(seconds),
+            "--attacks", ",".join(sorted(attacks)),
+            stdout=asyncio.subprocess.PIPE)
+        line = await asyncio.wait_for(child.stdout.readline(), timeout=60)
+        if line.strip() != b"ready":
+            raise SystemExit(f"the hostile client did not start: {line!r}")
+        child_proc = psutil.Process(child.pid)
     for s in students:
         s.latencies.clear()
         s.errors = 0
     t_sim0 = await sim_times(admin)
     cpu0 = cpu_s(server)
     own0 = time.process_time()
-    kids0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    child0 = cpu_of(child_proc)
     t0 = time.monotonic()
-    child = None
-    if hostile:
-        child = await asyncio.create_subprocess_exec(
-            sys.executable, __file__, "--hostile-child", str(admin.base_url.port), str(seconds),
-            "--attacks", ",".join(sorted(attacks)),
-            stdout=asyncio.subprocess.PIPE)
     hz = []
     while time.monotonic() - t0 < seconds:
         await asyncio.sleep(min(2.0, seconds / 5))
@@ -253,27 +270,27 @@ async def phase(name: str, seconds: float, students: list[Student], admin: httpx
     wall = time.monotonic() - t0
     cpu1 = cpu_s(server)
     own1 = time.process_time()
+    child1 = cpu_of(child_proc)
+    lat = sorted(x for s in students for x in s.latencies)  # the phase's reads only
+    errors = sum(s.errors for s in students)
     counts = {}
     if child is not None:
         out, _ = await child.communicate()
         counts = msgspec.json.decode(out.strip().splitlines()[-1]) if out.strip() else {}
-    kids1 = resource.getrusage(resource.RUSAGE_CHILDREN)  # the hostile child, once it ended
-    lat = sorted(x for s in students for x in s.latencies)
     rtf = [(t_sim1[k] - t_sim0[k]) / wall for k in t_sim0 if k in t_sim1]
     return {
         "phase": name,
         "state_latency_ms_median": 1000 * statistics.median(lat),
         "state_latency_ms_p90": 1000 * lat[int(0.9 * (len(lat) - 1))],
         "reads": len(lat),
-        "read_errors": sum(s.errors for s in students),
+        "read_errors": errors,
         "loop_hz_median": statistics.median(hz),
         "real_time_factor_min": min(rtf),
         "real_time_factor_median": statistics.median(rtf),
         "server_cpu_pct": 100 * (cpu1[0] - cpu0[0]) / wall,
         "worker_cpu_pct": 100 * (cpu1[1] - cpu0[1]) / wall,
         "students_cpu_pct": 100 * (own1 - own0) / wall,
-        "hostile_cpu_pct": 100 * (kids1.ru_utime + kids1.ru_stime
-                                  - kids0.ru_utime - kids0.ru_stime) / wall,
+        "hostile_cpu_pct": 100 * (child1 - child0) / wall,
         "hostile": counts,
     }
 
@@ -361,13 +378,20 @@ def main() -> None:
     hostile = [r for r in results if r["phase"].startswith("hostile")]
     for r in hostile:
         print(f"{r['phase']} client got: {r['hostile']}")
+    # Each hostile phase against the mean of the quiet phases either side of it: the
+    # machine's own drift (a shared host's) cancels, as it does not between the medians.
     for k in ("state_latency_ms_median", "loop_hz_median", "real_time_factor_median",
               "server_cpu_pct"):
         base = statistics.median(r[k] for r in quiet)
         hot = statistics.median(r[k] for r in hostile)
-        change = hot / base - 1
-        print(f"{k}: hostile {hot:.3f} vs quiet {base:.3f} (medians of the phases): "
-              f"{100 * change:+.1f}% ({'within' if abs(change) <= 0.10 else 'OUTSIDE'} 10%)")
+        pairs = [h[k] / ((q0[k] + q1[k]) / 2) - 1
+                 for q0, h, q1 in zip(quiet, hostile, quiet[1:], strict=False)]
+        change = statistics.median(pairs)
+        print(f"{k}: hostile against the quiet phases either side, median of "
+              f"{len(pairs)}: {100 * change:+.1f}% "
+              f"({'within' if abs(change) <= 0.10 else 'OUTSIDE'} 10%; each "
+              f"{', '.join(f'{100 * c:+.1f}%' for c in pairs)}); medians of the phases: "
+              f"hostile {hot:.3f} vs quiet {base:.3f}, {100 * (hot / base - 1):+.1f}%")
     print(f"load average {os.getloadavg()}")
 
 

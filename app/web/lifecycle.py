@@ -71,7 +71,7 @@ class Lab:
         self.teacher_sessions = TeacherSessions(st.teacher_session_s)
         self.sign_in_limiter = SignInLimiter()
         self.hosts = HostRules(st.host, st.extra_hosts)
-        self.sockets = SocketCounter(st.max_sockets_per_client)
+        self.sockets = SocketCounter(st.max_sockets_per_client, st.telemetry_hz_per_client)
         # Only the relay knows this: viser's own port refuses any path without it.
         self.relay_key = secrets.token_urlsafe(24)
         self.viser_port_wanted = st.viser_port

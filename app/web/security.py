@@ -7,9 +7,9 @@
   any WebSocket whose ``Origin`` is not this server's own scheme and host is refused:
   403, or close 1008 with the reason. Requests with no ``Origin`` are not from a page.
 - **Sockets per client address**, at most ``max_sockets_per_client``: close 1013. The
-  telemetry sockets of one address stream at most 10 Hz per socket it may hold in all (120
-  Hz by default: four tabs at 30 Hz, two at 60); the telemetry route refuses one that would
-  go past it (1013).
+  telemetry sockets of one address stream at most ``telemetry_hz_per_client`` in all (60
+  Hz by default: one socket at the top rate, two at 30); the telemetry route refuses one
+  that would go past it (1013).
 - **Refusals are slowed per address**: the first few refusals to one address in ten seconds
   (WebSockets refused here or by a route through ``slow_refusal``, and this wall's HTTP
   400, 403 and 413) are answered at once; after that each waits (half a second more per
@@ -101,7 +101,6 @@ REFUSALS_FREE = 4  # refusals per address in REFUSAL_WINDOW_S answered at once
 REFUSAL_WINDOW_S = 10.0
 REFUSAL_STEP_S = 0.5  # each refusal beyond the free ones waits this much longer ...
 REFUSAL_MAX_DELAY_S = 30.0  # ... up to this
-TELEMETRY_HZ_PER_SOCKET = 10.0  # an address's telemetry budget per socket it may hold
 REFUSALS_WAITING_MAX = 2000  # beyond this many waiting refusals (all addresses), answer at once
 
 
@@ -117,8 +116,10 @@ def _take_back(table: dict[str, Any], address: str, amount: float) -> None:
 class SocketCounter:
     """Open WebSockets per client address, and how long to hold a refusal to an address."""
 
-    def __init__(self, per_address: int, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(self, per_address: int, telemetry_hz: float = 60.0,
+                 clock: Callable[[], float] = time.monotonic) -> None:
         self.per_address = per_address
+        self.telemetry_hz = telemetry_hz
         self._open: dict[str, int] = {}
         self._refused: dict[str, deque[float]] = {}
         self._telemetry: dict[str, float] = {}
@@ -129,7 +130,7 @@ class SocketCounter:
     @property
     def telemetry_hz_per_address(self) -> float:
         """The telemetry one address may stream in all (Hz, summed over its sockets)."""
-        return TELEMETRY_HZ_PER_SOCKET * self.per_address
+        return self.telemetry_hz
 
     def take_telemetry(self, address: str, hz: float) -> float | None:
         """Reserve ``hz`` of the address's telemetry; None (nothing taken) if that is more

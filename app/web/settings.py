@@ -81,6 +81,9 @@ class Settings(BaseSettings):
         "student appears as one address: a reverse proxy, rootless Podman).")
     max_sockets_per_client: int = Field(
         12, ge=1, le=1000, description="Open WebSockets (3D views and telemetry) per client address.")
+    telemetry_hz_per_client: float = Field(
+        60.0, ge=1.0, le=60000.0, description="Telemetry one client address may stream, in Hz "
+        "summed over its sockets (60: one socket at the top rate, or two at 30).")
     idle_timeout_s: float = Field(1800.0, ge=10.0, le=86400.0,
                                   description="Forget a student's bike after this long unused.")
     sim_process: bool | None = Field(

@@ -263,8 +263,8 @@ def test_sockets_are_capped_per_client_address(server_factory):
         s.close()
 
 
-def test_an_address_telemetry_is_budgeted_by_its_socket_cap(server_factory):
-    srv = server_factory(token=TOKEN, max_sockets_per_client=3)  # 30 Hz in all
+def test_an_address_telemetry_is_budgeted(server_factory):
+    srv = server_factory(token=TOKEN, telemetry_hz_per_client=30)
     first = open_socket(srv, "/api/telemetry?hz=20")
     first.recv(timeout=5)
     code, reason = close_of(open_socket(srv, "/api/telemetry?hz=15"))
@@ -279,10 +279,19 @@ def test_an_address_telemetry_is_budgeted_by_its_socket_cap(server_factory):
         ws.close()
 
 
+def test_by_default_an_address_streams_one_socket_at_the_top_rate(server_factory):
+    srv = server_factory(token=TOKEN)
+    top = open_socket(srv, "/api/telemetry?hz=60")
+    top.recv(timeout=5)
+    code, reason = close_of(open_socket(srv, "/api/telemetry?hz=1"))
+    assert code == 1013 and "already streams 60 Hz" in reason and "at most 60" in reason
+    top.close()
+
+
 def test_a_client_that_leaves_during_a_held_refusal_costs_no_traceback(server_factory, caplog,
                                                                         capfd):
     caplog.set_level(logging.WARNING)
-    srv = server_factory(token=TOKEN, max_sockets_per_client=1)  # 10 Hz of telemetry
+    srv = server_factory(token=TOKEN, telemetry_hz_per_client=10)
     for _ in range(REFUSALS_FREE):  # the free ones, answered at once
         close_of(open_socket(srv, "/api/telemetry?hz=20"))
     for path in ("/api/telemetry?hz=20", "/api/telemetry?session=nope", "/api/telemetry?hz=99"):

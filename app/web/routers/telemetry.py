@@ -4,8 +4,9 @@
 one, read-only, as the projector does). The socket only sends: a frame from the client
 larger than ``MAX_CLIENT_FRAME`` closes it (1009). It closes with 4404 when its bike is
 reaped, and 1008 with the reason when the caller may not watch that bike. One client
-address streams at most 10 Hz per socket it may hold (``max_sockets_per_client``) in all:
-a socket that would take it past that is refused with 1013 and what the address streams.
+address streams at most ``telemetry_hz_per_client`` (60 Hz by default) summed over its
+sockets: a socket that would take it past that is refused with 1013 and what the address
+streams.
 """
 
 from __future__ import annotations
