@@ -131,9 +131,15 @@ def test_a_whole_lesson_with_three_students(chromium, server):
     ben = new_page(None, context=ben_ctx)
     open_lab(ben, f"{url}/lab/")
     ben.get_by_text("Challenge from your teacher").first.wait_for()
+    # 0.06 N·s: over the challenge's 0.05 and well inside what Kp 3.5 catches (the panel's
+    # default 0.08 N·s is near its edge: the bike falls from it about one time in three).
+    box = control_box(ben, "Push (N·s)")
+    type_into(ben, box, "0.06")
+    box.press("Enter")
     ben.get_by_role("button", name="◀ Left").click()
     wait_until(lambda: "yes" in row(teacher, "Ben").locator("td.challenge").inner_text(), 30,
                "Ben's challenge to show as met in the teacher's table")
+    assert 0.055 < lab.classroom.progress(b.id).challenge_push_ns < 0.065  # the push typed
     assert row(teacher, "Ada").locator("td.challenge").inner_text().strip() == "no"
     ben.close()
 
