@@ -112,3 +112,20 @@ def test_per_student_server_with_bikes_in_their_own_process(server_factory):
         # The worker's loop statistics arrive twice a second.
         assert wait_for(lambda: c.get("/api/health").json()["loop"]["achieved_hz"] > 150)
         assert c.get("/api/health").json()["sessions"] >= 2
+
+
+def test_a_command_returns_with_the_rows_of_the_tick_that_ran_it(host):
+    from app.core.row import FIELDS
+
+    s = host.session(seed=18, session_id="ack")
+    assert wait_for(lambda: s.state().t_s > 0.3)
+    push = FIELDS.index("push_force_n")
+    for _ in range(5):
+        before = s.steps
+        s.push(0.02)
+        # Acknowledged with the batch of the first tick that ran it, whose rows were
+        # delivered first: the shove is already in the session's rows.
+        rows = s.history(0.1)
+        assert s.steps > before and (rows[:, push] > 0.0).any()
+        time.sleep(0.3)
+    s.close()
