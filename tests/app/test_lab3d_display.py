@@ -234,15 +234,20 @@ def test_a_change_of_torque_shows_another_prebuilt_arc_and_sends_no_points():
         server.stop()
 
 
+def _kp_slider(probe: Probe) -> dict:
+    """The Kp slider's message, once the panel has sent it."""
+    return probe.wait_for(lambda _: next((m for m in probe.snapshot()
+                                          if m["type"] == "GuiSliderMessage"
+                                          and m["props"]["label"].startswith("Lean gain Kp")),
+                                         None))
+
+
 def test_a_slider_move_is_timed_to_the_pose_that_follows_it(slow_rig: SlowRig):
     from viser import _messages
 
     probe = Probe(slow_rig.server.get_port())
     try:
-        kp = probe.wait_for(lambda _: next((m for m in probe.snapshot()
-                                            if m["type"] == "GuiSliderMessage"
-                                            and m["props"]["label"].startswith("Lean gain Kp")),
-                                           None))
+        kp = _kp_slider(probe)
         assert slow_rig.lab.scene_stats()["control_to_pose_ms_p95"] == 0.0
         for value in (2.7, 3.2):
             probe.send(_messages.GuiUpdateMessage(kp["uuid"], {"value": value}))
@@ -262,10 +267,7 @@ def test_a_slider_move_is_posed_by_its_own_callback_without_the_display_thread(
     slow_rig.lab._kick = lambda: None  # the display thread's wake-up does nothing now
     probe = Probe(slow_rig.server.get_port())
     try:
-        kp = probe.wait_for(lambda _: next((m for m in probe.snapshot()
-                                            if m["type"] == "GuiSliderMessage"
-                                            and m["props"]["label"].startswith("Lean gain Kp")),
-                                           None))
+        kp = _kp_slider(probe)
         time.sleep(2.2)
         for value in (2.7, 3.2):
             sent = time.monotonic()
