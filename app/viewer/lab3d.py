@@ -12,9 +12,9 @@ viser's loop). Panels take turns (a few per pass, each at 5 to 10 Hz), so no pas
 much longer than another. A change to a session (a slider moved, a push, a reset) wakes
 the thread at once to pose that session's views, so a learner sees the effect without
 waiting for the next pass (or for the rest of a pass under way); a learner's own control
-change is posed by its callback the moment it is applied, without that wake-up. Sending is queueing:
-viser's buffers coalesce stale poses, so a stalled browser only misses frames and never
-slows a bike.
+change is posed by its callback the moment it is applied, without that wake-up. Sending
+is queueing: viser's buffers coalesce stale poses, so a stalled browser only misses
+frames and never slows a bike.
 """
 
 from __future__ import annotations
