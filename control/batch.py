@@ -18,9 +18,6 @@ brain runs the same controller kind and estimator kind.
 
 ``true`` is no estimator: the lean handed in is used as it is (the zero-order hold of
 the true state that a batch study of gains wants).
-
-``linear_law`` gives the same PID (with its filters) as a discrete linear system, for the
-closed-loop poles.
 """
 
 from __future__ import annotations
@@ -310,32 +307,3 @@ class BatchBrain:
         a = self.armed
         return (np.where(a, in1, 0), np.where(a, in2, 0), np.where(a, pwm, stop_pwm))
 
-
-def linear_law(kind: str, kp: float, ki: float, kd: float, kw: float, d_filter_hz: float,
-               wheel_speed_alpha: float, lqr_gains: tuple[float, float, float], dt: float
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The controller, unsaturated, as a discrete linear system at the control rate.
-
-    Inputs y = [θ, θ̇, s] (lean, gyro rate, the encoder's wheel speed over the last period);
-    controller state ξ = [filtered rate, integral, filtered wheel speed]. Each period the
-    states update first, then the output uses them, as the loop does:
-    ξ_k = Ac·ξ_(k−1) + Bc·y_k and τ_k = Cc·ξ_k + Dc·y_k. ``off`` and ``seed`` have no gain
-    at upright (all zeros).
-    """
-    a_d = dt / (dt + 1.0 / (2.0 * math.pi * d_filter_hz))
-    aw = wheel_speed_alpha
-    ac = np.diag([1.0 - a_d, 1.0 if ki > 0 else 0.0, 1.0 - aw])
-    bc = np.array([[0.0, a_d, 0.0], [dt if ki > 0 else 0.0, 0.0, 0.0], [0.0, 0.0, aw]])
-    if kind in ("pid", "pid_wheel"):
-        w = kw if kind == "pid_wheel" else 0.0
-        # τ = Kp·θ + Ki·i + Kd·d + Kw·w: θ passes straight through.
-        cc = np.array([[kd, ki, w]])
-        direct = np.array([[kp, 0.0, 0.0]])
-    elif kind == "lqr":
-        k1, k2, k3 = lqr_gains
-        cc = np.array([[0.0, 0.0, k3]])
-        direct = np.array([[k1, k2, 0.0]])
-    else:
-        cc = np.zeros((1, 3))
-        direct = np.zeros((1, 3))
-    return ac, bc, cc, direct

@@ -17,8 +17,9 @@ import time
 
 import numpy as np
 
+from app.core.analysis import min_kp
 from app.core.params import LabParams
-from app.core.sweep import Axis, max_push, min_kp, render_png, sweep
+from app.core.sweep import Axis, max_push, render_png, sweep
 
 
 def main() -> None:

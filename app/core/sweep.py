@@ -1,4 +1,4 @@
-"""Many bikes at once: batch runs, gain maps, the largest push, poles and root loci.
+"""Many bikes at once: batch runs, gain maps, the largest push; pictures of the poles.
 
 Wiring only: the body is sim/batch.py, the brain control/batch.py; this module builds
 them from parameter sets (one ``LabParams`` per bike), steps them together as the
@@ -35,9 +35,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from app.core import analysis
 from app.core.params import LabParams, ParamError, apply_patch, fields, unflatten
 from app.core.simbike import SETTLE_BAND_DEG, brain_config, lqr_gains
-from control.batch import ESTIMATORS, BatchBrain, BatchBrainConfig, linear_law
+from control.batch import ESTIMATORS, BatchBrain, BatchBrainConfig
 from control.calibration import Calibration
 from control.hw import ASSUMED_GYRO_DPS_PER_LSB
 from sim.batch import (
@@ -45,7 +46,6 @@ from sim.batch import (
     BatchImu,
     BatchWorld,
     NormalStream,
-    discrete_linear_model,
     latch_times,
 )
 from sim.params import motor_steps_rule
@@ -521,106 +521,6 @@ def write_csv(result: SweepResult, path: str) -> None:
                 w.writerow(row)
 
 
-# -- poles and the minimum gain -------------------------------------------------------------
-
-
-def closed_loop_matrix(p: LabParams, kp: float | None = None) -> np.ndarray:
-    """The discrete closed loop about upright at the control rate, unsaturated.
-
-    State [θ, θ̇, φ̇, s, ξ₁, ξ₂, ξ₃]: the body (sim/batch.py's ZOH model), the encoder's
-    last wheel speed s, and the controller's states (control/batch.py's ``linear_law``).
-    ``kp`` replaces the lean gain (the LQR's k_lean for ``lqr``).
-    """
-    c = p.controller
-    dt, phi, gam, e, f, gains = _loop_parts(p)
-    k_p = c.kp_nm_rad if kp is None else kp
-    if c.kind == "lqr" and kp is not None:
-        gains = (kp, gains[1], gains[2])
-    ac, bc, cc, dc = linear_law(c.kind, k_p, c.ki_nm_rad_s, c.kd_nm_s_rad, c.kw_nm_s_rad,
-                                c.d_filter_hz, p.estimator.wheel_speed_alpha, gains, dt)
-    # Measurement y_k = M·z_k with z = [x(3), s, ξ(3)]; the IMU offset is a constant and
-    # drops out of the linearisation.
-    m = np.zeros((3, 7))
-    m[0, 0] = 1.0
-    m[1, 1] = 1.0
-    m[2, 3] = 1.0
-    # Controller update and torque as functions of z_k (ξ_k uses y_k):
-    xi_of_z = bc @ m + np.hstack([np.zeros((3, 4)), ac])  # ξ_k = Bc·y_k + Ac·ξ_(k−1)
-    tau_of_z = cc @ xi_of_z + dc @ m  # (1, 7)
-    big = np.zeros((7, 7))
-    x_of_z = np.hstack([np.eye(3), np.zeros((3, 4))])
-    big[:3] = phi @ x_of_z + gam @ tau_of_z
-    big[3:4] = (e @ x_of_z + f @ tau_of_z) / dt
-    big[4:] = xi_of_z
-    return big
-
-
-@functools.lru_cache(maxsize=32)
-def _loop_parts(p: LabParams):
-    dt = 1.0 / p.controller.rate_hz
-    phi, gam, e, f = discrete_linear_model(p.bike, p.motor, dt)
-    gains = lqr_gains(p) if p.controller.kind == "lqr" else (0.0, 0.0, 0.0)
-    return dt, phi, gam, e, f, gains
-
-
-def closed_loop_poles(p: LabParams, kp: float | None = None) -> np.ndarray:
-    """Eigenvalues z of ``closed_loop_matrix``; stable when every |z| < 1."""
-    return np.linalg.eigvals(closed_loop_matrix(p, kp))
-
-
-def stable(p: LabParams, kp: float | None = None) -> bool:
-    """All closed-loop poles inside the unit circle (a wheel left free counts: |z| ≤ 1)."""
-    return bool(np.max(np.abs(closed_loop_poles(p, kp))) < 1.0 + 1e-9)
-
-
-def root_locus(p: LabParams, kp_max: float | None = None, count: int = 200
-               ) -> tuple[np.ndarray, np.ndarray]:
-    """(kp values, poles (count, 7)) as the lean gain goes from 0 to ``kp_max``."""
-    hi = kp_max if kp_max is not None else _kp_info().hi or 10.0
-    kps = np.linspace(0.0, hi, count)
-    return kps, np.array([closed_loop_poles(p, k) for k in kps])
-
-
-def min_kp(p: LabParams, kp_max: float | None = None) -> float:
-    """The smallest lean gain that makes the linearised loop stable with the other gains
-    as they are (NaN if none up to ``kp_max`` does, or the law has no lean gain).
-
-    Cached on everything but the lean gain itself (it does not depend on it), so a panel
-    may ask at every change of a slider."""
-    if p.controller.kind in ("off", "seed", "lqr"):
-        return _min_kp(p, kp_max)
-    return _min_kp(apply_patch(p, {"controller": {"kp_nm_rad": 0.0}}), kp_max)
-
-
-@functools.lru_cache(maxsize=64)
-def _min_kp(p: LabParams, kp_max: float | None) -> float:
-    if p.controller.kind in ("off", "seed"):
-        return math.nan
-    if p.controller.kind == "pid":
-        # Nothing holds the wheel: its speed is a free mode at z ≈ 1 (it runs away, slowly
-        # unstable through the bearing drag). The bound is the lean loop's, drag aside.
-        p = apply_patch(p, {"motor": {"viscous_friction_nm_s_rad": 0.0}})
-    kps, poles = root_locus(p, kp_max, 101)
-    ok = np.max(np.abs(poles), axis=1) < 1.0 + 1e-9
-    if not ok.any():
-        return math.nan
-    i = int(np.argmax(ok))
-    if i == 0:
-        return 0.0
-    lo, hi = kps[i - 1], kps[i]
-    for _ in range(30):
-        mid = 0.5 * (lo + hi)
-        if stable(p, mid):
-            hi = mid
-        else:
-            lo = mid
-    return float(hi)
-
-
-def _kp_info():
-    return {f.name: f for f in fields()}["controller.kp_nm_rad"]
-
-
 # -- pictures -------------------------------------------------------------------------------
 
 
@@ -769,7 +669,7 @@ def _draw_map(fig, result: SweepResult, metric: str, marker, title_size: int = 9
         if show_current:
             ax.plot([base[0]], [base[1]], marker="+", color="k", ms=14, mew=2, ls="",
                     label=f"current ({base[0]:g}, {base[1]:g})")
-    bound = min_kp(result.base) if result.base.controller.kind not in ("off", "seed") else math.nan
+    bound = analysis.min_kp(result.base) if result.base.controller.kind not in ("off", "seed") else math.nan
     for axis, draw in ((x, ax.axvline), (y, ax.axhline)):
         if axis is not None and axis.name == "controller.kp_nm_rad":
             if axis.lo <= mgl <= axis.hi:
@@ -798,10 +698,10 @@ def poles_picture(p: LabParams, size_px: tuple[int, int] = (560, 300)) -> np.nda
     left, right = fig.subplots(1, 2)
     t = np.linspace(0, 2 * np.pi, 200)
     kind = p.controller.kind
-    poles = closed_loop_poles(p)
+    poles = analysis.closed_loop_poles(p)
     kp_now = lqr_gains(p)[0] if kind == "lqr" else p.controller.kp_nm_rad
     mgl = p.bike.gravity_moment_nm
-    bound = min_kp(p)
+    bound = analysis.min_kp(p)
     worst = float(np.max(np.abs(poles)))
     for ax in (left, right):
         ax.plot(np.cos(t), np.sin(t), color="#868e96", lw=1)
@@ -818,18 +718,18 @@ def poles_picture(p: LabParams, size_px: tuple[int, int] = (560, 300)) -> np.nda
     rate = p.controller.rate_hz
     left.set_title(f"poles at {rate} Hz: max |z| = {worst:.4f}\n"
                    f"({'inside: stable' if worst < 1.0 else 'outside: unstable'})", fontsize=8)
-    kps, locus = root_locus(p, None, 160)
+    kps, locus = analysis.root_locus(p, None, 160)
     sc = None
     for j in range(locus.shape[1]):
         sc = right.scatter(locus[:, j].real, locus[:, j].imag, c=kps, s=4, cmap="plasma")
     if kind not in ("off", "seed"):
-        at_mgl = closed_loop_poles(p, mgl)
+        at_mgl = analysis.closed_loop_poles(p, mgl)
         right.plot(at_mgl.real, at_mgl.imag, "s", mfc="none", mec="k", ms=7,
                    label=f"Kp = m·g·l = {mgl:.3f}")
         right.plot(poles.real, poles.imag, "x", color=colour, ms=8, mew=2,
                    label=f"current Kp = {kp_now:.3f}")
         if math.isfinite(bound):
-            at_b = closed_loop_poles(p, bound)
+            at_b = analysis.closed_loop_poles(p, bound)
             right.plot(at_b.real, at_b.imag, "o", mfc="none", mec="#1c7ed6", ms=7,
                        label=f"lowest stable Kp = {bound:.3f}")
         right.legend(fontsize=6, loc="lower left", framealpha=0.8)

@@ -62,6 +62,7 @@ class PolesResult:
 
 
 def _compute(request, progress: Callable[[float], None]):
+    from app.core import analysis
     from app.core import sweep as sw
 
     if isinstance(request, MapRequest):
@@ -72,7 +73,8 @@ def _compute(request, progress: Callable[[float], None]):
     if isinstance(request, PolesRequest):
         p = request.params
         rgb = sw.poles_picture(p, request.size_px)
-        return PolesResult(rgb, sw.min_kp(p), float(max(abs(sw.closed_loop_poles(p)))))
+        return PolesResult(rgb, analysis.min_kp(p),
+                           float(max(abs(analysis.closed_loop_poles(p)))))
     raise TypeError(f"unknown request {type(request).__name__}")
 
 

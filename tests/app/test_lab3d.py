@@ -12,7 +12,7 @@ import viser
 from viser import _messages
 from viser_client import Probe
 
-from app.core.sweep import min_kp
+from app.core.analysis import min_kp
 from app.runtime.loop import RealTimeLoop
 from app.runtime.session import Session
 from app.viewer.lab3d import Lab3D

@@ -11,17 +11,15 @@ import sys
 import numpy as np
 import pytest
 
+from app.core.analysis import closed_loop_poles, min_kp, root_locus
 from app.core.params import LabParams, with_assignments
 from app.core.simbike import SimBike, run
 from app.core.sweep import (
     Axis,
     SweepError,
     boot,
-    closed_loop_poles,
     grid_params,
     max_push,
-    min_kp,
-    root_locus,
     run_batch,
     sweep,
 )

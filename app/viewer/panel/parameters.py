@@ -30,9 +30,9 @@ import numpy as np
 import viser
 from viser._messages import GuiSliderMark  # the wire form of a slider's mark (viser's own)
 
+from app.core.analysis import min_kp
 from app.core.params import FieldInfo, LabParams, ParamError, fields, flatten, unflatten
 from app.core.simbike import lqr_design
-from app.core.sweep import min_kp
 
 TOUCH_GRACE_S = 0.5  # a control touched this recently is mid-update: don't yank it
 # The controller's folders sit on the Lab tab; every other group is a folder of the
@@ -60,7 +60,7 @@ def kp_bound(params: LabParams) -> tuple[float, str, str]:
     ``pid`` has nothing but the lean loop: the bound is m·g·l. ``pid_wheel``'s wheel-speed
     term takes some of the lean gain's restoring torque, so it needs more than m·g·l (about
     0.70 N·m/rad by default, against m·g·l = 0.63); the linearised loop at the control rate
-    gives the exact figure (``app.core.sweep.min_kp``). Under ``off``, ``seed`` or ``lqr``
+    gives the exact figure (``app.core.analysis.min_kp``). Under ``off``, ``seed`` or ``lqr``
     Kp does not act: NaN and no mark.
     """
     c = params.controller
