@@ -14,7 +14,7 @@ import math
 from sim.bike import BikeWorld
 from sim.motor import MotorModel
 from sim.params import BikeParams, MotorParams, PhysicsParams
-from sim.reference import brake_torque, fall_time_s, simulate
+from sim.reference import PlantParams, brake_torque, fall_time_s, simulate
 
 
 def pymunk_fall_s(bike: BikeParams, motor: MotorParams, pins: tuple[int, int, int]) -> float:
@@ -30,7 +30,7 @@ def pymunk_fall_s(bike: BikeParams, motor: MotorParams, pins: tuple[int, int, in
         prev = world.lean_rad
 
 
-def reference_fall_s(bike: BikeParams, torque=None) -> float:
+def reference_fall_s(bike: BikeParams | PlantParams, torque=None) -> float:
     def reach(t, x):
         return x[0] - math.radians(30)
 
@@ -45,7 +45,7 @@ def main() -> None:
     energy = fall_time_s(bike, math.radians(5), math.radians(30))
     coast = pymunk_fall_s(bike, motor, (0, 0, 0))
     braked = pymunk_fall_s(bike, motor, (1, 1, 255))
-    braked_ref = reference_fall_s(bike, brake_torque(motor))
+    braked_ref = reference_fall_s(PlantParams.of(bike, motor), brake_torque(motor))
     print(f"coasting: energy integral {energy * 1000:.2f} ms, pymunk {coast * 1000:.2f} ms "
           f"({100 * (coast / energy - 1):+.2f}%)")
     print(f"braked:   reference ODE   {braked_ref * 1000:.2f} ms, pymunk {braked * 1000:.2f} ms "

@@ -449,31 +449,3 @@ class BatchWorld:
         self.fallen = standing == 0.0
         self.steps += steps
 
-
-def discrete_linear_model(bike: BikeParams, motor: MotorParams, dt: float
-                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The linearised body about upright, sampled with a zero-order hold every ``dt``.
-
-    x = [θ, θ̇, φ̇], u = τ (the motor's torque on the wheel, held over the period), with the
-    bearing drag −b·φ̇. Returns (Φ, Γ, E, F): x⁺ = Φ·x + Γ·u, and the wheel's turn over
-    the period Δφ = E·x + F·u (what an encoder counts), from the exponential of the
-    augmented continuous model.
-    """
-    jp = bike.pivot_inertia_kgm2
-    iw = bike.wheel_spin_inertia_kgm2
-    a = bike.gravity_moment_nm / jp
-    b = motor.viscous_friction_nm_s_rad
-    # ẋ for [θ, θ̇, φ̇, φ] and u; net wheel torque is u − b·φ̇.
-    m = np.zeros((5, 5))
-    m[0, 1] = 1.0
-    m[1, 0] = a
-    m[1, 2] = b / jp
-    m[1, 4] = -1.0 / jp
-    m[2, 0] = -a
-    m[2, 2] = -b * (1.0 / iw + 1.0 / jp)
-    m[2, 4] = 1.0 / iw + 1.0 / jp
-    m[3, 2] = 1.0
-    from scipy.linalg import expm
-
-    e = expm(m * dt)
-    return e[:3, :3], e[:3, 4:5], e[3:4, :3], e[3:4, 4:5]

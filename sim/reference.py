@@ -1,61 +1,184 @@
-"""A small numpy model of the same plant: the independent check on pymunk, and the linear
-model that LQR gains are designed on.
+"""A small numpy model of the same plant: the independent check on pymunk, and the one
+plant function every linear model (LQR design, closed-loop poles) is derived from.
 
-States, inputs, parameters (python-control style header)
-    x = [θ, θ̇, φ̇]     lean (rad), lean rate (rad/s), wheel speed relative to frame (rad/s)
-    u = τ             motor torque on the wheel (N·m); the frame gets −τ
-    params            BikeParams (J_p, I_w, m·g·l)
+States, input, parameters (python-control style: ``dynamics(t, x, u, params)``)
+    | name    | meaning                                                  | unit  |
+    |---------|----------------------------------------------------------|-------|
+    | x[0] θ  | lean (+ tips left)                                       | rad   |
+    | x[1] θ̇  | lean rate                                                | rad/s |
+    | x[2] φ̇  | wheel speed relative to the frame                        | rad/s |
+    | u       | the motor's electromagnetic torque k_t·i on the wheel    | N·m   |
+    | params  | ``PlantParams``: J_p, I_w, m·g·l, the bearing drag b, and |       |
+    |         | the motor's k_t, k_e, R (for the voltage input)          |       |
 
-Dynamics (docs/physics.md#pendulum)
+    A ``BikeParams`` alone stands for ``PlantParams.of(bike)``: a wheel with no motor and
+    no bearing drag.
+
+Dynamics (docs/physics.md#pendulum). The wheel's net torque is τ = u − b·φ̇; the frame
+gets −τ:
     J_p·θ̈ = m·g·l·sin θ − τ
     φ̈ = τ·(1/I_w + 1/J_p) − (m·g·l/J_p)·sin θ
 
-With a voltage input the motor gives τ = (k_t/R)·(V − k_e·φ̇) − b·φ̇.
+With the voltage as input the motor gives u = (k_t/R)·(V − k_e·φ̇) (``motor_torque``).
+
+Linear models, all derived from ``dynamics`` by complex-step differentiation at upright
+(exact to rounding; nothing is written by hand):
+    | function               | model                                                   |
+    |------------------------|---------------------------------------------------------|
+    | ``jacobians``          | ∂f/∂x, ∂f/∂u of any f(x, u) at a point                  |
+    | ``linear_model``       | ẋ = A·x + B·u, u the motor torque                       |
+    | ``linear_model_voltage``| ẋ = A_v·x + B_v·V through ``motor_torque``             |
+    | ``discrete_linear_model``| x⁺ = Φ·x + Γ·u and the wheel's turn Δφ = E·x + F·u over |
+    |                        | a period with u held (zero-order hold, scipy's expm)    |
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.integrate import quad, solve_ivp
+from scipy.linalg import expm
 
 from sim.params import BikeParams, MotorParams
 
+UPRIGHT = np.zeros(3)
+_STEP = 1e-20  # the complex step: f(x + i·h)'s imaginary part over h is ∂f (no cancellation)
 
-def dynamics(t: float, x: np.ndarray, tau_nm: float, bike: BikeParams) -> np.ndarray:
-    """ẋ = f(t, x, u) for x = [θ, θ̇, φ̇] and wheel torque u."""
-    theta, theta_dot, _ = x
-    jp = bike.pivot_inertia_kgm2
-    mgl = bike.gravity_moment_nm
-    theta_ddot = (mgl * math.sin(theta) - tau_nm) / jp
-    phi_ddot = tau_nm / bike.wheel_spin_inertia_kgm2 - theta_ddot
+
+@dataclass(frozen=True)
+class PlantParams:
+    """What ``dynamics`` needs (see the module header); built by ``of``."""
+
+    pivot_inertia_kgm2: float  # J_p: frame, ballast and wheel about the contact line
+    wheel_spin_inertia_kgm2: float  # I_w: the wheel about its axle
+    gravity_moment_nm: float  # m·g·l
+    viscous_friction_nm_s_rad: float = 0.0  # b: the bearing drag on the wheel
+    k_t_nm_a: float = 0.0  # the motor, for the voltage input (0: no motor)
+    k_e_v_s_rad: float = 0.0
+    resistance_ohm: float = math.inf
+
+    def __post_init__(self) -> None:
+        for name in ("pivot_inertia_kgm2", "wheel_spin_inertia_kgm2"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not self.resistance_ohm > 0 or self.viscous_friction_nm_s_rad < 0:
+            raise ValueError("resistance_ohm must be > 0 and viscous_friction_nm_s_rad >= 0")
+
+    @classmethod
+    def of(cls, bike: BikeParams, motor: MotorParams | None = None) -> PlantParams:
+        """The body of ``bike`` with ``motor``'s drag and constants (none if None)."""
+        if motor is None:
+            return cls(bike.pivot_inertia_kgm2, bike.wheel_spin_inertia_kgm2,
+                       bike.gravity_moment_nm)
+        return cls(bike.pivot_inertia_kgm2, bike.wheel_spin_inertia_kgm2,
+                   bike.gravity_moment_nm, motor.viscous_friction_nm_s_rad,
+                   motor.k_t_nm_a, motor.k_e_v_s_rad, motor.resistance_ohm)
+
+
+def as_plant(params: PlantParams | BikeParams) -> PlantParams:
+    """``params`` as ``PlantParams`` (a bare ``BikeParams``: no motor, no drag)."""
+    if isinstance(params, PlantParams):
+        return params
+    if isinstance(params, BikeParams):
+        return PlantParams.of(params)
+    raise TypeError(f"params must be PlantParams or BikeParams, got {type(params).__name__}")
+
+
+def dynamics(t: float, x, u, params: PlantParams | BikeParams) -> np.ndarray:
+    """ẋ = f(t, x, u) for x = [θ, θ̇, φ̇] and the motor torque u (complex-safe, for the
+    complex-step derivatives)."""
+    p = as_plant(params)
+    theta, theta_dot, phi_dot = x[0], x[1], x[2]
+    tau = u - p.viscous_friction_nm_s_rad * phi_dot
+    theta_ddot = (p.gravity_moment_nm * np.sin(theta) - tau) / p.pivot_inertia_kgm2
+    phi_ddot = tau / p.wheel_spin_inertia_kgm2 - theta_ddot
     return np.array([theta_dot, theta_ddot, phi_ddot])
 
 
+def motor_torque(x, volts, params: PlantParams) -> float:
+    """The motor's torque k_t·i at voltage ``volts`` and wheel speed x[2] (no clamp)."""
+    if params.k_t_nm_a <= 0:
+        raise ValueError("these PlantParams have no motor (build them with a MotorParams)")
+    return params.k_t_nm_a * (volts - params.k_e_v_s_rad * x[2]) / params.resistance_ohm
+
+
+def jacobians(f: Callable, x0, u0: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """∂f/∂x (n, n) and ∂f/∂u (n, 1) of a complex-safe f(x, u) at (x0, u0), by complex
+    steps."""
+    x0 = np.asarray(x0, dtype=float)
+    n = len(x0)
+    jx = np.empty((n, n))
+    for k in range(n):
+        dx = np.zeros(n, dtype=complex)
+        dx[k] = 1j * _STEP
+        jx[:, k] = np.imag(f(x0 + dx, u0)) / _STEP
+    ju = (np.imag(f(x0.astype(complex), u0 + 1j * _STEP)) / _STEP).reshape(n, 1)
+    return jx, ju
+
+
+def linear_model(params: PlantParams | BikeParams) -> tuple[np.ndarray, np.ndarray]:
+    """A, B of ẋ = A·x + B·u about upright, x = [θ, θ̇, φ̇], u the motor torque."""
+    p = as_plant(params)
+    return jacobians(lambda x, u: dynamics(0.0, x, u, p), UPRIGHT)
+
+
+def linear_model_voltage(params: PlantParams | BikeParams, motor: MotorParams | None = None
+                         ) -> tuple[np.ndarray, np.ndarray]:
+    """A_v, B_v with the motor voltage as input (u = ``motor_torque``). Takes
+    ``PlantParams`` with a motor, or a ``BikeParams`` and its ``MotorParams``."""
+    p = PlantParams.of(params, motor) if isinstance(params, BikeParams) and motor else as_plant(params)
+    return jacobians(lambda x, v: dynamics(0.0, x, motor_torque(x, v, p), p), UPRIGHT)
+
+
+def discrete_linear_model(params: PlantParams | BikeParams, motor: MotorParams | None = None,
+                          dt: float | None = None
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The linear body about upright sampled with a zero-order hold every ``dt``.
+
+    ``discrete_linear_model(bike, motor, dt)`` or ``discrete_linear_model(plant, dt=dt)``.
+    Returns (Φ, Γ, E, F): x⁺ = Φ·x + Γ·u with the motor torque u held over the period,
+    and the wheel's turn over the period Δφ = E·x + F·u (what an encoder counts), from
+    the exponential of the continuous model augmented with φ and u.
+    """
+    if dt is None or not dt > 0:
+        raise ValueError(f"dt must be > 0, got {dt}")
+    p = PlantParams.of(params, motor) if isinstance(params, BikeParams) else as_plant(params)
+    a, b = linear_model(p)
+    m = np.zeros((5, 5))  # [θ, θ̇, φ̇, φ, u]: φ̇ integrates into φ, u is held
+    m[:3, :3] = a
+    m[:3, 4:5] = b
+    m[3, 2] = 1.0
+    e = expm(m * dt)
+    return e[:3, :3], e[:3, 4:5], e[3:4, :3], e[3:4, 4:5]
+
+
 def simulate(
-    bike: BikeParams,
+    params: PlantParams | BikeParams,
     x0: tuple[float, float, float],
     t_end_s: float,
     torque: Callable[[float, np.ndarray], float] | None = None,
     t_eval: np.ndarray | None = None,
     events: Callable | None = None,
 ):
-    """Integrate the nonlinear model with a tight-tolerance RK45 (scipy's solve_ivp)."""
+    """Integrate the nonlinear model with a tight-tolerance DOP853 (scipy's solve_ivp);
+    ``torque(t, x)`` is the motor torque u (the bearing drag is the model's own)."""
+    p = as_plant(params)
     law = torque or (lambda t, x: 0.0)
     return solve_ivp(
-        lambda t, x: dynamics(t, x, law(t, x), bike),
+        lambda t, x: dynamics(t, x, law(t, x), p),
         (0.0, t_end_s), np.asarray(x0, float), t_eval=t_eval, events=events,
         rtol=1e-10, atol=1e-12, method="DOP853",
     )
 
 
 def brake_torque(motor: MotorParams, duty: float = 1.0) -> Callable[[float, np.ndarray], float]:
-    """The torque law of a braked motor: τ = −d·k_t·k_e·φ̇/R − b·φ̇."""
+    """The motor torque of a braked motor, u = −d·k_t·k_e·φ̇/R (the bearing drag is the
+    model's: simulate ``PlantParams.of(bike, motor)``)."""
     k = duty * motor.k_t_nm_a * motor.k_e_v_s_rad / motor.resistance_ohm
-    b = motor.viscous_friction_nm_s_rad
-    return lambda t, x: -(k + b) * x[2]
+    return lambda t, x: -k * x[2]
 
 
 def fall_time_s(bike: BikeParams, lean0_rad: float, lean1_rad: float) -> float:
@@ -76,21 +199,3 @@ def fall_time_s(bike: BikeParams, lean0_rad: float, lean1_rad: float) -> float:
 
     value, _ = quad(integrand, 0.0, smax, epsabs=1e-13, epsrel=1e-12, limit=200)
     return value
-
-
-def linear_model(bike: BikeParams) -> tuple[np.ndarray, np.ndarray]:
-    """A, B of ẋ = A·x + B·τ about upright, x = [θ, θ̇, φ̇]."""
-    jp = bike.pivot_inertia_kgm2
-    a = bike.gravity_moment_nm / jp
-    A = np.array([[0.0, 1.0, 0.0], [a, 0.0, 0.0], [-a, 0.0, 0.0]])
-    B = np.array([[0.0], [-1.0 / jp], [1.0 / bike.wheel_spin_inertia_kgm2 + 1.0 / jp]])
-    return A, B
-
-
-def linear_model_voltage(bike: BikeParams, motor: MotorParams) -> tuple[np.ndarray, np.ndarray]:
-    """A_v, B_v with the motor voltage as input: τ = (k_t/R)(V − k_e·φ̇) − b·φ̇."""
-    A, B = linear_model(bike)
-    k = motor.k_t_nm_a / motor.resistance_ohm
-    damping = k * motor.k_e_v_s_rad + motor.viscous_friction_nm_s_rad
-    Av = A - B @ np.array([[0.0, 0.0, damping]])
-    return Av, B * k

@@ -19,7 +19,7 @@ from app.core.simbike import SimBike
 from control.lqr import bryson, closed_loop_poles, lqr
 from sim.motor import time_constant_s
 from sim.params import BikeParams, MotorParams, derived
-from sim.reference import fall_time_s, linear_model
+from sim.reference import PlantParams, fall_time_s, linear_model
 
 sys.path.insert(0, str(Path(__file__).resolve().parent / "sim"))
 from test_free_fall import pymunk_crossing_time_s  # the page's measurement
@@ -84,9 +84,9 @@ def test_filter_time_constants():
     assert pytest.approx(0.49) == 0.98 * 0.01 / 0.02
 
 
-def lqr_design():
+def lqr_design(plant=PlantParams.of(BIKE, MOTOR)):
     c = LabParams().controller
-    a, b = linear_model(BIKE)
+    a, b = linear_model(plant)
     q, r = bryson([math.radians(c.lqr_max_lean_deg), c.lqr_max_rate_rad_s,
                    c.lqr_max_wheel_speed_rad_s], c.lqr_max_torque_nm)
     k = lqr(a, b, q, r)
@@ -94,15 +94,18 @@ def lqr_design():
 
 
 def test_lqr_figures():
-    """#lqr: gains, poles, and the default pid_wheel gains rounded from them."""
+    """#lqr: gains, poles, and the default pid_wheel gains rounded from the drag-free
+    design."""
     a, b, k = lqr_design()
     gains = -k[0]
-    assert gains == pytest.approx([2.964, 0.310, 0.00100], abs=5e-4)
+    assert gains == pytest.approx([2.965, 0.310, 0.00108], rel=5e-3)  # as the page rounds
     poles = sorted(closed_loop_poles(a, b, k).real)
     assert poles == pytest.approx([-31.4, -9.55, -1.13], abs=0.05)  # as the page rounds
+    free = -lqr_design(BIKE)[2][0]  # a bare bike: no bearing drag
+    assert free == pytest.approx([2.964, 0.310, 0.00100], rel=2e-3)
     c = LabParams().controller
     assert (c.kp_nm_rad, c.kd_nm_s_rad, c.kw_nm_s_rad) == (
-        round(gains[0], 2), round(gains[1], 2), round(gains[2], 3))
+        round(free[0], 2), round(free[1], 2), round(free[2], 3))
 
 
 def delayed_loop_peak(delay_s: float, dt: float = 1e-4, seconds: float = 12.0) -> float:

@@ -16,7 +16,7 @@ from app.core.params import LabParams, apply_patch, fields
 from app.core.simbike import lqr_gains
 from control import analysis
 from control.analysis import DiscretePlant, Law
-from sim.batch import discrete_linear_model
+from sim.reference import discrete_linear_model
 
 DEFAULT_KP_MAX = 10.0  # N·m/rad, when the schema gives Kp no upper bound
 

@@ -21,7 +21,7 @@ from control.calibration import Calibration, gyro_still
 from control.driver import MotorConstants
 from control.lqr import bryson, closed_loop_poles, lqr
 from sim.plant import SimPlant
-from sim.reference import linear_model
+from sim.reference import PlantParams, linear_model
 
 _DEG = 180.0 / math.pi
 
@@ -34,9 +34,10 @@ def motor_constants(p: LabParams) -> MotorConstants:
 
 
 def lqr_gains(p: LabParams) -> tuple[float, float, float]:
-    """τ = k·[θ, θ̇, φ̇] from LQR on the reference model, with Bryson weights from the schema."""
+    """τ = k·[θ, θ̇, φ̇] from LQR on the reference model (the bearing drag included), with
+    Bryson weights from the schema."""
     c = p.controller
-    a, b = linear_model(p.bike)
+    a, b = linear_model(PlantParams.of(p.bike, p.motor))
     q, r = bryson([math.radians(c.lqr_max_lean_deg), c.lqr_max_rate_rad_s,
                    c.lqr_max_wheel_speed_rad_s], c.lqr_max_torque_nm)
     k = -lqr(a, b, q, r)[0]
@@ -47,7 +48,7 @@ def lqr_gains(p: LabParams) -> tuple[float, float, float]:
 def lqr_design(p: LabParams) -> dict:
     """The LQR gains for these parameters and the closed-loop poles they give (cached:
     every panel shows them, and a parameter set is frozen)."""
-    a, b = linear_model(p.bike)
+    a, b = linear_model(PlantParams.of(p.bike, p.motor))
     gains = lqr_gains(p)
     poles = closed_loop_poles(a, b, -np.array([gains]))
     return {"gains": gains, "poles": [complex(z) for z in poles]}

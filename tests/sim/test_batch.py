@@ -9,10 +9,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sim.batch import BatchBody, BatchWorld, bridge_torque, discrete_linear_model
+from sim.batch import BatchBody, BatchWorld, bridge_torque
 from sim.bike import BikeWorld
 from sim.motor import MotorModel
 from sim.params import BikeParams, MotorParams, PhysicsParams
+from sim.reference import discrete_linear_model
 
 
 def body(n: int = 1, bike: BikeParams | None = None, motor: MotorParams | None = None) -> BatchBody:

@@ -15,7 +15,7 @@ import pytest
 from sim.bike import BikeWorld
 from sim.motor import MotorModel
 from sim.params import BikeParams, MotorParams, PhysicsParams
-from sim.reference import brake_torque, fall_time_s, simulate
+from sim.reference import PlantParams, brake_torque, fall_time_s, simulate
 
 LEAN0_DEG, LEAN1_DEG = 5.0, 30.0
 TOLERANCE = 0.005
@@ -40,7 +40,7 @@ def pymunk_crossing_time_s(
     raise AssertionError("the bike never reached 30°")
 
 
-def reference_crossing_time_s(bike: BikeParams, torque=None) -> float:
+def reference_crossing_time_s(bike: BikeParams | PlantParams, torque=None) -> float:
     """The same crossing time from the reference ODE, found by an event."""
 
     def reach(t, x):
@@ -62,16 +62,15 @@ def test_coasting_fall_time_matches_energy_integral_within_half_percent():
 
 def test_coasting_fall_time_matches_reference_ode_with_bearing_friction():
     bike, motor = BikeParams(), MotorParams()
-    b = motor.viscous_friction_nm_s_rad
     t_pymunk = pymunk_crossing_time_s(bike, motor, (0, 0, 0))
-    t_ref = reference_crossing_time_s(bike, lambda t, x: -b * x[2])
+    t_ref = reference_crossing_time_s(PlantParams.of(bike, motor))  # the drag is the model's
     assert t_pymunk == pytest.approx(t_ref, rel=TOLERANCE)
 
 
 def test_braked_fall_time_matches_reference_ode_and_is_slower_than_coasting():
     bike, motor = BikeParams(), MotorParams()
     t_pymunk = pymunk_crossing_time_s(bike, motor, (1, 1, 255))
-    t_ref = reference_crossing_time_s(bike, brake_torque(motor))
+    t_ref = reference_crossing_time_s(PlantParams.of(bike, motor), brake_torque(motor))
     assert t_pymunk == pytest.approx(t_ref, rel=TOLERANCE)
     # The brake drags the wheel along, so the frame falls with more inertia: slower (by 0.8%).
     t_coast = fall_time_s(bike, math.radians(LEAN0_DEG), math.radians(LEAN1_DEG))
