@@ -87,10 +87,9 @@ import numpy as np
 from sim.imu import (
     ACCEL_MAX,
     ACCEL_MIN,
-    ACCEL_NOMINAL_LSB_PER_G,
     GYRO_MAX,
     GYRO_MIN,
-    GYRO_NOMINAL_DPS_PER_LSB,
+    chip_counts,
 )
 from sim.params import G_M_S2, BikeParams, MotorParams, PhysicsParams, SensorParams
 
@@ -231,16 +230,13 @@ class BatchImu:
         def col(values) -> np.ndarray:
             return np.array(list(values), dtype=float)
 
-        lsb = ACCEL_NOMINAL_LSB_PER_G
-        self.a_scale = [col(lsb / G_M_S2 * (1 + getattr(s.accel.scale_error, k) / 100) for s in sensors)
-                        for k in "xyz"]
-        self.a_bias = [col(getattr(s.accel.bias, k) / 1000 * lsb for s in sensors) for k in "xyz"]
-        self.a_sd = col(s.accel.noise_ug_rthz * 1e-6 * math.sqrt(s.accel.odr_hz / 2) * lsb
-                        for s in sensors)
-        dps = GYRO_NOMINAL_DPS_PER_LSB
-        self.g_scale = col(math.degrees(1.0) / dps * (1 + s.gyro.scale_error.x / 100) for s in sensors)
-        self.g_bias = col(s.gyro.bias.x / dps for s in sensors)
-        self.g_sd = col(s.gyro.noise_dps_rthz * math.sqrt(s.gyro.odr_hz / 2) / dps for s in sensors)
+        chips = [chip_counts(s) for s in sensors]  # sim/imu.py: scale, bias, noise in counts
+        self.a_scale = [col(c.accel_counts_per_m_s2[k] for c in chips) for k in range(3)]
+        self.a_bias = [col(c.accel_bias[k] for c in chips) for k in range(3)]
+        self.a_sd = col(c.accel_noise for c in chips)
+        self.g_scale = col(c.gyro_counts_per_rad_s[0] for c in chips)
+        self.g_bias = col(c.gyro_bias[0] for c in chips)
+        self.g_sd = col(c.gyro_noise for c in chips)
         n = len(sensors)
         self.accel = (np.zeros(n), np.zeros(n), np.zeros(n))
         self.gyro_x = np.zeros(n)

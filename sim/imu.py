@@ -50,6 +50,65 @@ GYRO_MIN, GYRO_MAX = -32768, 32767
 MAG_MIN, MAG_MAX, MAG_OVERFLOW = -2048, 2047, -4096
 
 
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class ChipCounts:
+    """What each chip of one board really does, per axis (x, y, z), in counts.
+
+    The one place where the sensor errors of ``SensorParams`` become register arithmetic:
+    the scalar board (``Gy80``), the batch board (sim/batch.py) and the calibration bench's
+    true values (app/core/experiments.py) all read it. A chip's true scale is its nominal
+    one times its gain, ``1 + scale_error/100``.
+    """
+
+    accel_gain: Vec3  # true scale over nominal
+    accel_bias: Vec3  # counts
+    accel_noise: float  # counts: one reading's standard deviation
+    gyro_gain: Vec3
+    gyro_bias: Vec3  # counts (digits)
+    gyro_noise: float
+    mag_bias: Vec3  # counts
+    mag_noise: float
+
+    @property
+    def accel_lsb_per_g(self) -> Vec3:
+        """The accelerometer's true sensitivity (counts/g), what six positions measure."""
+        return _scaled(ACCEL_NOMINAL_LSB_PER_G, self.accel_gain)
+
+    @property
+    def accel_counts_per_m_s2(self) -> Vec3:
+        return _scaled(ACCEL_NOMINAL_LSB_PER_G / G_M_S2, self.accel_gain)
+
+    @property
+    def gyro_counts_per_rad_s(self) -> Vec3:
+        return _scaled(math.degrees(1.0) / GYRO_NOMINAL_DPS_PER_LSB, self.gyro_gain)
+
+
+def _scaled(nominal: float, gain: Vec3) -> Vec3:
+    return (nominal * gain[0], nominal * gain[1], nominal * gain[2])
+
+
+def _per_axis(f, section) -> Vec3:
+    return (f(section.x), f(section.y), f(section.z))
+
+
+def chip_counts(sensors: SensorParams) -> ChipCounts:
+    """The chips' true scale, bias and noise in counts, from the sensor parameters."""
+    a, g, m = sensors.accel, sensors.gyro, sensors.mag
+    return ChipCounts(
+        accel_gain=_per_axis(lambda s: 1 + s / 100, a.scale_error),
+        accel_bias=_per_axis(lambda b: b / 1000 * ACCEL_NOMINAL_LSB_PER_G, a.bias),
+        accel_noise=a.noise_ug_rthz * 1e-6 * math.sqrt(a.odr_hz / 2) * ACCEL_NOMINAL_LSB_PER_G,
+        gyro_gain=_per_axis(lambda s: 1 + s / 100, g.scale_error),
+        gyro_bias=_per_axis(lambda b: b / GYRO_NOMINAL_DPS_PER_LSB, g.bias),
+        gyro_noise=g.noise_dps_rthz * math.sqrt(g.odr_hz / 2) / GYRO_NOMINAL_DPS_PER_LSB,
+        mag_bias=_per_axis(lambda b: b / 1000 * MAG_NOMINAL_LSB_PER_GAUSS, m.bias),
+        mag_noise=m.noise_mga / 1000 * MAG_NOMINAL_LSB_PER_GAUSS,
+    )
+
+
 @dataclass(frozen=True, slots=True)
 class ImuSample:
     """One read of every register: the hardware interface's input side."""
@@ -96,15 +155,15 @@ class Gy80:
         self.accel_period_s = 1.0 / a.odr_hz
         self.gyro_period_s = 1.0 / gy.odr_hz
         self.mag_period_s = 1.0 / m.odr_hz
-        self._a_scale = [ACCEL_NOMINAL_LSB_PER_G / G_M_S2 * (1 + s / 100) for s in _xyz(a.scale_error)]
-        self._a_bias = [b / 1000 * ACCEL_NOMINAL_LSB_PER_G for b in _xyz(a.bias)]
-        self._a_noise = a.noise_ug_rthz * 1e-6 * math.sqrt(a.odr_hz / 2) * ACCEL_NOMINAL_LSB_PER_G
-        self._g_scale = [math.degrees(1.0) / GYRO_NOMINAL_DPS_PER_LSB * (1 + s / 100)
-                         for s in _xyz(gy.scale_error)]
-        self._g_bias = [b / GYRO_NOMINAL_DPS_PER_LSB for b in _xyz(gy.bias)]
-        self._g_noise = gy.noise_dps_rthz * math.sqrt(gy.odr_hz / 2) / GYRO_NOMINAL_DPS_PER_LSB
-        self._m_bias = [b / 1000 * MAG_NOMINAL_LSB_PER_GAUSS for b in _xyz(m.bias)]
-        self._m_noise = m.noise_mga / 1000 * MAG_NOMINAL_LSB_PER_GAUSS
+        chips = chip_counts(sensors)
+        self._a_scale = list(chips.accel_counts_per_m_s2)
+        self._a_bias = list(chips.accel_bias)
+        self._a_noise = chips.accel_noise
+        self._g_scale = list(chips.gyro_counts_per_rad_s)
+        self._g_bias = list(chips.gyro_bias)
+        self._g_noise = chips.gyro_noise
+        self._m_bias = list(chips.mag_bias)
+        self._m_noise = chips.mag_noise
         self._m_north = m.field_north_ga * MAG_NOMINAL_LSB_PER_GAUSS
         self._m_down = m.field_down_ga * MAG_NOMINAL_LSB_PER_GAUSS
         self._m_motor = m.motor_disturbance_mga_a / 1000 * MAG_NOMINAL_LSB_PER_GAUSS
@@ -195,10 +254,6 @@ class Gy80:
             _clip(f[k] * sc[k] + bi[k] + sd * n[k], ACCEL_MIN, ACCEL_MAX) for k in range(3)
         )
         self.sample_gyro(0.0)
-
-
-def _xyz(section) -> tuple[float, float, float]:
-    return (section.x, section.y, section.z)
 
 
 def encoder_count(wheel_angle_rad: float, counts_per_rev: int) -> int:

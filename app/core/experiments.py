@@ -24,7 +24,7 @@ from app.core.params import LabParams
 from control.calibration import POSITIONS, Calibration, accel_six_position, gyro_still, mean3
 from control.driver import MotorConstants, TorqueDriver
 from sim.bench import spin_up
-from sim.imu import ACCEL_NOMINAL_LSB_PER_G, GYRO_NOMINAL_DPS_PER_LSB, Gy80
+from sim.imu import Gy80, chip_counts
 from sim.motor import PWM_MAX, MotorModel, document_step_response, step_response, time_constant_s
 from sim.params import MotorParams
 
@@ -70,12 +70,10 @@ class CalibrationRun:
 
 
 def true_calibration(params: LabParams) -> tuple[Vec3, Vec3, Vec3]:
-    """The injected accelerometer sensitivity and bias and gyro bias, in counts."""
-    a, g = params.sensors.accel, params.sensors.gyro
-    sens = tuple(ACCEL_NOMINAL_LSB_PER_G * (1 + getattr(a.scale_error, k) / 100) for k in "xyz")
-    bias = tuple(getattr(a.bias, k) / 1000 * ACCEL_NOMINAL_LSB_PER_G for k in "xyz")
-    gyro = tuple(getattr(g.bias, k) / GYRO_NOMINAL_DPS_PER_LSB for k in "xyz")
-    return sens, bias, gyro  # type: ignore[return-value]
+    """The injected accelerometer sensitivity (counts/g) and bias and gyro bias (counts),
+    as the simulated chips have them (``sim.imu.chip_counts``)."""
+    chips = chip_counts(params.sensors)
+    return chips.accel_lsb_per_g, chips.accel_bias, chips.gyro_bias
 
 
 def run_calibration(params: LabParams, samples_per_position: int = 200,
@@ -129,6 +127,15 @@ class StepResponse:
         return asdict(self)
 
 
+def motor_constants(p: LabParams | MotorParams) -> MotorConstants:
+    """The motor as the firmware is told it (here: the simulated motor's true constants),
+    from a whole parameter set or its motor section. The brain's configuration
+    (app/core/simbike.py) and the current-limited step response both take it."""
+    m = p.motor if isinstance(p, LabParams) else p
+    return MotorConstants(m.k_t_nm_a, m.k_e_v_s_rad, m.resistance_ohm, m.supply_v,
+                          m.current_limit_a)
+
+
 def pwm_for_volts(volts: float, motor: MotorParams) -> int:
     """The 8-bit duty that puts (on average) ``volts`` across the motor, capped at 255."""
     supply = motor.supply_v
@@ -165,9 +172,7 @@ def run_step_response(motor: MotorParams, inertia_kgm2: float, volts: float,
     model.set_pins(1, 0, pwm)
     drive = None
     if keep_current_limit:
-        driver = TorqueDriver(MotorConstants(motor.k_t_nm_a, motor.k_e_v_s_rad,
-                                             motor.resistance_ohm, motor.supply_v,
-                                             motor.current_limit_a), 100.0)
+        driver = TorqueDriver(motor_constants(motor), 100.0)
 
         def drive(omega: float) -> tuple[int, int, int]:
             held = driver.command(math.inf, omega)  # the most torque the limit allows

@@ -14,23 +14,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from app.core.experiments import motor_constants
 from app.core.params import LabParams
 from app.core.row import Row
 from control.brain import Brain, BrainConfig
 from control.calibration import Calibration, gyro_still
-from control.driver import MotorConstants
 from control.lqr import bryson, closed_loop_poles, lqr
 from sim.plant import SimPlant
 from sim.reference import PlantParams, linear_model
 
 _DEG = 180.0 / math.pi
-
-
-def motor_constants(p: LabParams) -> MotorConstants:
-    """The motor as the firmware is told it (here: the simulated motor's true constants)."""
-    m = p.motor
-    return MotorConstants(m.k_t_nm_a, m.k_e_v_s_rad, m.resistance_ohm, m.supply_v,
-                          m.current_limit_a)
 
 
 def lqr_gains(p: LabParams) -> tuple[float, float, float]:

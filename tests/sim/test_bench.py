@@ -1,12 +1,16 @@
-"""The wheel on the bench: spin_up follows the motor's first-order step response, and a
-per-period drive sets the pins the way a brain would."""
+"""The wheel on the bench: spin_up follows the motor's first-order step response, a
+per-period drive sets the pins the way a brain would, and spin_down's coast and brake
+times are the exponential decays of friction alone and of friction plus the shorted
+back-EMF."""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 import pytest
 
-from sim.bench import spin_up
+from sim.bench import spin_down, spin_up
 from sim.motor import PWM_MAX, MotorModel, step_response
 from sim.params import BikeParams, MotorParams
 
@@ -50,3 +54,30 @@ def test_a_drive_is_asked_every_period_with_the_wheel_speed():
 def test_a_wheel_without_inertia_is_refused():
     with pytest.raises(ValueError):
         spin_up(MotorModel(MOTOR), 0.0, 0.1)
+
+
+def test_spin_down_coast_and_brake_are_their_exponential_decays():
+    w0 = MOTOR.no_load_speed_rad_s
+    coast = MotorModel(MOTOR)
+    coast.set_pins(1, 0, 0)  # EN low: no current, friction alone
+    t_coast = spin_down(coast, INERTIA, w0)
+    tau_coast = INERTIA / MOTOR.viscous_friction_nm_s_rad
+    assert t_coast == pytest.approx(tau_coast * math.log(10.0), abs=1.5e-3)
+    brake = MotorModel(MOTOR)
+    brake.set_pins(1, 1, PWM_MAX)  # IN1 = IN2, EN high: the terminals shorted
+    t_brake = spin_down(brake, INERTIA, w0, fraction=0.5)
+    damping = MOTOR.k_t_nm_a * MOTOR.k_e_v_s_rad / MOTOR.resistance_ohm \
+        + MOTOR.viscous_friction_nm_s_rad
+    assert t_brake == pytest.approx(INERTIA / damping * math.log(2.0), abs=1.5e-3)
+    assert t_brake < t_coast / 5
+
+
+def test_spin_down_stops_at_its_limit_and_refuses_nonsense():
+    held = MotorModel(MOTOR)
+    held.set_pins(1, 0, PWM_MAX)  # driven at full speed: it never slows to a tenth
+    assert spin_down(held, INERTIA, 10.0, limit_s=0.5) == pytest.approx(0.5, abs=1.5e-3)
+    for bad in ({"inertia_kgm2": 0.0}, {"start_rad_s": 0.0}, {"fraction": 1.0},
+                {"dt_s": 0.0}):
+        args = {"inertia_kgm2": INERTIA, "start_rad_s": 10.0, **bad}
+        with pytest.raises(ValueError):
+            spin_down(MotorModel(MOTOR), **args)

@@ -1,6 +1,7 @@
 """The GY-80 model alone: saturation, the magnetometer's −4096 overflow code, each chip
-holding its reading between output-data-rate updates, and the accelerometer's kinematic
-term (docs/physics.md#imu).
+holding its reading between output-data-rate updates, the accelerometer's kinematic
+term (docs/physics.md#imu), and the chips' true scale and bias in counts (what the board
+reads with a bias and a scale error).
 
 The datasheet figures are written out here (256 LSB/g, 8.75 mdps per digit, 1090 LSB/Ga)
 rather than imported, so a wrong constant in sim/imu.py fails these tests.
@@ -15,7 +16,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from sim.imu import Gy80
+from sim.imu import Gy80, chip_counts
 from sim.params import G_M_S2, BikeParams, MotorParams, PhysicsParams, SensorParams
 from sim.plant import SimPlant
 
@@ -40,6 +41,26 @@ def ideal_sensors(**changes) -> SensorParams:
 
 def ideal_imu(bike: BikeParams | None = None, **changes) -> Gy80:
     return Gy80(bike or BikeParams(), ideal_sensors(**changes), np.random.default_rng(0))
+
+
+# --- the chips' true scale and bias -----------------------------------------------------
+
+def test_a_bias_and_a_scale_error_read_as_chip_counts_says():
+    errors = {"bias": {"x": 40.0, "y": -30.0, "z": 20.0},  # mg
+              "scale_error": {"x": 2.0, "y": -3.0, "z": 5.0}}  # %
+    gyro = {"bias": {"x": 1.5, "y": -0.5, "z": 0.25}, "scale_error": {"x": 4.0, "y": 0.0, "z": 0.0}}
+    sensors = ideal_sensors(accel=errors, gyro=gyro)
+    chips = chip_counts(sensors)
+    assert chips.accel_lsb_per_g == pytest.approx((256 * 1.02, 256 * 0.97, 256 * 1.05))
+    assert chips.accel_bias == pytest.approx((40e-3 * 256, -30e-3 * 256, 20e-3 * 256))
+    assert chips.gyro_bias == pytest.approx((1.5 / 0.00875, -0.5 / 0.00875, 0.25 / 0.00875))
+    assert chips.accel_noise == 0.0 and chips.gyro_noise == 0.0
+    imu = Gy80(BikeParams(), sensors, np.random.default_rng(0))
+    imu.at_rest(0.0)  # upright and still: 1 g on z, no rate
+    assert imu.accel == (round(40e-3 * 256), round(-30e-3 * 256), round(256 * 1.05 + 20e-3 * 256))
+    assert imu.gyro == tuple(round(b / 0.00875) for b in (1.5, -0.5, 0.25))
+    imu.sample_gyro(1.0)  # 1 rad/s on x, read through the gain
+    assert imu.gyro[0] == round(math.degrees(1.0) / 0.00875 * 1.04 + 1.5 / 0.00875)
 
 
 # --- saturation -------------------------------------------------------------------------
