@@ -117,14 +117,19 @@ class SocketCounter:
     """Open WebSockets per client address, and how long to hold a refusal to an address."""
 
     def __init__(self, per_address: int, telemetry_hz: float = 60.0,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic,
+                 sleep: Callable[[float], Awaitable[object]] = asyncio.sleep) -> None:
         self.per_address = per_address
         self.telemetry_hz = telemetry_hz
         self._open: dict[str, int] = {}
         self._refused: dict[str, deque[float]] = {}
         self._telemetry: dict[str, float] = {}
         self._waiting = 0
-        self._clock = clock
+        self.held = 0  # refusals held so far (all addresses)
+        # The clock counting refusals and the sleep holding one are injected, so the
+        # schedule is tested on a fake clock.
+        self.clock = clock
+        self.sleep = sleep
         self._lock = threading.Lock()
 
     @property
@@ -152,7 +157,7 @@ class SocketCounter:
 
     def refusal_delay(self, address: str) -> float:
         """Count a refusal for ``address`` and say how long to hold it before answering."""
-        now = self._clock()
+        now = self.clock()
         with self._lock:
             times = self._refused.setdefault(address, deque())
             while times and now - times[0] > REFUSAL_WINDOW_S:
@@ -166,14 +171,23 @@ class SocketCounter:
                 return 0.0
             return min(REFUSAL_MAX_DELAY_S, REFUSAL_STEP_S * extra)
 
+    @property
+    def waiting(self) -> int:
+        """Refusals being held at this moment (all addresses)."""
+        with self._lock:
+            return self._waiting
+
     async def hold_refusal(self, address: str) -> None:
+        """Hold a refusal to ``address`` as long as ``refusal_delay`` says (not at all for
+        the first few in a window)."""
         delay = self.refusal_delay(address)
         if delay <= 0:
             return
         with self._lock:
             self._waiting += 1
+            self.held += 1
         try:
-            await asyncio.sleep(delay)
+            await self.sleep(delay)
         finally:
             with self._lock:
                 self._waiting -= 1

@@ -7,11 +7,14 @@ needs a network client.
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import os
 import re
+import socket
 import subprocess
 import sys
+import threading
 import time
 from contextlib import closing
 from pathlib import Path
@@ -22,6 +25,7 @@ from conftest import wait_for
 from labclient import LabProbe, close_of, open_socket, student, teacher
 from websockets.exceptions import ConnectionClosed
 
+from app.web import security
 from app.web.security import (
     REFUSAL_MAX_DELAY_S,
     REFUSAL_STEP_S,
@@ -288,15 +292,23 @@ def test_by_default_an_address_streams_one_socket_at_the_top_rate(server_factory
     top.close()
 
 
+def freeze_the_refusal_window(srv) -> None:
+    """The server's refusal counter on a clock that stands still: however slow the machine,
+    the refusals a test makes all fall in one window, so their count alone decides."""
+    srv.lab.sockets.clock = lambda: 0.0
+
+
 def test_a_client_that_leaves_during_a_held_refusal_costs_no_traceback(server_factory, caplog,
                                                                         capfd):
     caplog.set_level(logging.WARNING)
     srv = server_factory(token=TOKEN, telemetry_hz_per_client=10)
+    freeze_the_refusal_window(srv)
     for _ in range(REFUSALS_FREE):  # the free ones, answered at once
         close_of(open_socket(srv, "/api/telemetry?hz=20"))
     for path in ("/api/telemetry?hz=20", "/api/telemetry?session=nope", "/api/telemetry?hz=99"):
         open_socket(srv, path).close()  # gone before the held refusal is answered
-    time.sleep(2.5 * REFUSAL_STEP_S + 0.5)
+    wait_for(lambda: srv.lab.sockets.held == 3 and srv.lab.sockets.waiting == 0, timeout_s=30,
+             what="the three held refusals to be answered", every_s=0.01)
     out, err = capfd.readouterr()
     assert "Traceback" not in out + err + caplog.text
     assert httpx.get(srv.url + "/api/health", timeout=5).status_code == 200
@@ -314,18 +326,90 @@ def test_refusals_from_one_address_are_slowed_after_the_first_few():
     assert counter.refusal_delay("10.0.0.7") == 0.0
 
 
+class FakeTime:
+    """A clock that moves only when a held refusal sleeps on it."""
+
+    def __init__(self) -> None:
+        self.now = 100.0
+        self.slept: list[float] = []
+
+    def clock(self) -> float:
+        return self.now
+
+    async def sleep(self, seconds: float) -> None:
+        self.slept.append(seconds)
+        self.now += seconds
+
+
+def test_held_refusals_sleep_on_the_schedule_and_a_retrying_loop_gets_under_one_a_second():
+    t = FakeTime()
+    counter = SocketCounter(1, clock=t.clock, sleep=t.sleep)
+
+    async def refuse(n: int, address: str = "10.0.0.7") -> None:
+        for _ in range(n):
+            await counter.hold_refusal(address)
+
+    asyncio.run(refuse(REFUSALS_FREE))
+    assert t.slept == [] and counter.held == 0  # the first few are answered at once
+    asyncio.run(refuse(3))
+    assert t.slept == [REFUSAL_STEP_S, 2 * REFUSAL_STEP_S, 3 * REFUSAL_STEP_S]
+    assert counter.held == 3 and counter.waiting == 0
+    asyncio.run(refuse(1, "10.0.0.8"))
+    assert len(t.slept) == 3  # another address is not held
+    # A client retrying as soon as it is answered, for a minute: past the first window the
+    # holds keep it under one refusal a second, each held at most REFUSAL_MAX_DELAY_S.
+    t.now += REFUSAL_WINDOW_S + 0.1
+    start, times = t.now, []
+    while t.now < start + 60.0:
+        times.append(t.now)
+        asyncio.run(refuse(1))
+    late = [x for x in times if x >= start + REFUSAL_WINDOW_S]
+    assert 0 < len(late) < 60.0 - REFUSAL_WINDOW_S
+    assert max(t.slept) <= REFUSAL_MAX_DELAY_S
+
+
+def test_past_the_waiting_cap_and_after_a_client_leaves_refusals_are_not_held(monkeypatch):
+    monkeypatch.setattr(security, "REFUSALS_WAITING_MAX", 2)
+    gate: list[asyncio.Event] = []
+
+    async def until_released(seconds: float) -> None:
+        await gate[0].wait()
+
+    counter = SocketCounter(1, sleep=until_released)
+
+    async def scene() -> None:
+        gate.append(asyncio.Event())
+        for _ in range(REFUSALS_FREE):
+            await counter.hold_refusal("10.0.0.7")
+        held = [asyncio.create_task(counter.hold_refusal("10.0.0.7")) for _ in range(2)]
+        await asyncio.sleep(0)
+        assert counter.waiting == 2
+        await asyncio.wait_for(counter.hold_refusal("10.0.0.7"), 5)  # the cap: answered at once
+        assert counter.held == 2
+        held[0].cancel()  # its client left
+        await asyncio.gather(held[0], return_exceptions=True)
+        assert counter.waiting == 1
+        gate[0].set()
+        await held[1]
+        assert counter.waiting == 0
+
+    asyncio.run(scene())
+
+
 def test_a_client_reconnecting_in_a_loop_gets_its_refusals_late(server_factory):
     srv = server_factory(token=TOKEN, max_sockets_per_client=2)
+    freeze_the_refusal_window(srv)
     socks = [open_socket(srv, "/api/telemetry?hz=1") for _ in range(2)]
     for s in socks:
         s.recv(timeout=5)
     waits = []
-    for _ in range(REFUSALS_FREE + 2):
+    for i in range(REFUSALS_FREE + 2):
         t0 = time.monotonic()
         code, reason = close_of(open_socket(srv, "/api/telemetry?hz=1"))
         waits.append(time.monotonic() - t0)
         assert code == 1013 and "too many" in reason
-    assert max(waits[:REFUSALS_FREE]) < 0.4
+        assert srv.lab.sockets.held == max(0, i + 1 - REFUSALS_FREE)  # the first few not held
+    # The held ones waited at least as the schedule says (a loaded machine only adds).
     assert waits[REFUSALS_FREE] >= 0.45 and waits[REFUSALS_FREE + 1] >= 0.95
     # The sockets it holds still stream meanwhile.
     assert socks[0].recv(timeout=5)
@@ -333,41 +417,68 @@ def test_a_client_reconnecting_in_a_loop_gets_its_refusals_late(server_factory):
         s.close()
 
 
+def _evil_patch(srv) -> httpx.Response:
+    return httpx.patch(srv.url + "/api/params", json={"controller": {"kp_nm_rad": 1.0}},
+                       headers={"Origin": EVIL}, timeout=30)
+
+
 def test_http_refusals_in_a_loop_are_slowed_too(server_factory):
     srv = server_factory(token=TOKEN)
+    freeze_the_refusal_window(srv)
     waits = []
-    for _ in range(REFUSALS_FREE + 2):
+    for i in range(REFUSALS_FREE + 2):
         t0 = time.monotonic()
-        r = httpx.patch(srv.url + "/api/params", json={"controller": {"kp_nm_rad": 1.0}},
-                        headers={"Origin": "http://evil.example"}, timeout=10)
+        r = _evil_patch(srv)
         waits.append(time.monotonic() - t0)
         assert r.status_code == 403 and r.headers["connection"] == "close"
-    assert max(waits[:REFUSALS_FREE]) < 0.4
+        assert srv.lab.sockets.held == max(0, i + 1 - REFUSALS_FREE)
     assert waits[REFUSALS_FREE] >= 0.45 and waits[REFUSALS_FREE + 1] >= 0.95
-    # The same address's good requests are not held.
-    t0 = time.monotonic()
-    assert httpx.get(srv.url + "/api/state", timeout=10).status_code == 200
-    assert time.monotonic() - t0 < 0.4
+    # The same address's good requests are not held: while its next refusal waits (here
+    # until the test lets it go), a good request is answered.
+    released = threading.Event()
+
+    async def until_released(seconds: float) -> None:
+        while not released.is_set():
+            await asyncio.sleep(0.01)
+
+    srv.lab.sockets.sleep = until_released
+    refused: list[httpx.Response] = []
+    waiting = threading.Thread(target=lambda: refused.append(_evil_patch(srv)), daemon=True)
+    try:
+        waiting.start()
+        wait_for(lambda: srv.lab.sockets.waiting == 1, timeout_s=30, what="the refusal to be held")
+        assert httpx.get(srv.url + "/api/state", timeout=30).status_code == 200
+        assert not refused and srv.lab.sockets.waiting == 1
+    finally:
+        released.set()
+        waiting.join(30)
+    assert refused[0].status_code == 403
 
 
 def test_a_route_refusing_a_relay_in_a_loop_is_slowed_too(server_factory):
     srv = server_factory(mode="per_student", token=TOKEN, trust_loopback=False)
+    freeze_the_refusal_window(srv)
     waits = []
-    for _ in range(REFUSALS_FREE + 1):
+    for i in range(REFUSALS_FREE + 1):
         t0 = time.monotonic()
         code, reason = close_of(open_socket(srv, "/lab"))  # no seat cookie
         waits.append(time.monotonic() - t0)
         assert code == 1008 and "seat" in reason
-    assert max(waits[:REFUSALS_FREE]) < 0.4 and waits[REFUSALS_FREE] >= 0.45
+        assert srv.lab.sockets.held == max(0, i + 1 - REFUSALS_FREE)
+    assert waits[REFUSALS_FREE] >= 0.45
 
 
 # ---- 8. Size limits -----------------------------------------------------------------------------
 def test_large_bodies_are_refused_unread(shared_default):
+    # The headers alone are answered 413: the body, never sent, was never waited for.
+    with closing(socket.create_connection(("127.0.0.1", shared_default.port), timeout=30)) as sock:
+        sock.sendall(b"PATCH /api/params HTTP/1.1\r\nHost: 127.0.0.1\r\n"
+                     b"Content-Type: application/json\r\nContent-Length: 8388608\r\n\r\n")
+        assert sock.recv(4096).startswith(b"HTTP/1.1 413")
     big = b'{"controller": {"kp_nm_rad": 1.0, "x": "' + b"a" * (8 * 1024 * 1024) + b'"}}'
-    t0 = time.monotonic()
     r = httpx.patch(shared_default.url + "/api/params", content=big,
                     headers={"content-type": "application/json"}, timeout=30)
-    assert r.status_code == 413 and time.monotonic() - t0 < 2.0
+    assert r.status_code == 413
 
     def chunks():
         for _ in range(20):
