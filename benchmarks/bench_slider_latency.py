@@ -70,7 +70,7 @@ def main() -> int:
         time.sleep(3.0)
     session = lab.registry.main
     installed: list[tuple[float, float]] = []
-    session.listeners.append(
+    session.subscribe(
         lambda s: installed.append((time.perf_counter(), s.params.controller.kp_nm_rad)))
     probe = Probe(lab.viser_port if args.direct else f"ws://127.0.0.1:{port}/lab")
 

@@ -11,9 +11,12 @@ header. ``flatten``/``fields`` give the dotted names they all use.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
+from types import MappingProxyType
 from typing import Any, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
@@ -144,6 +147,22 @@ def fields(model: type[BaseModel] = LabParams, prefix: str = "",
     return out
 
 
+@functools.cache
+def field_index() -> Mapping[str, FieldInfo]:
+    """Every leaf of ``LabParams`` by dotted name, in declaration order (built once,
+    read-only: the schema does not change while the program runs)."""
+    return MappingProxyType({f.name: f for f in fields()})
+
+
+def field_info(name: str) -> FieldInfo:
+    """The leaf ``name`` (dotted, e.g. ``controller.kp_nm_rad``); KeyError naming it if the
+    schema has no such field."""
+    try:
+        return field_index()[name]
+    except KeyError:
+        raise KeyError(f"no parameter {name!r} in the schema") from None
+
+
 def flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     """{"a": {"b": 1}} -> {"a.b": 1}."""
     flat: dict[str, Any] = {}
@@ -197,7 +216,7 @@ def describe_errors(errors: list[dict[str, Any]], skip: int = 0) -> list[dict[st
 
     ``skip`` drops leading location parts (FastAPI puts "body" first).
     """
-    index = {f.name: f for f in fields()}
+    index = field_index()
     out = []
     for e in errors:
         loc = ".".join(str(p) for p in e["loc"][skip:])
@@ -235,7 +254,7 @@ def parse_assignment(text: str) -> tuple[str, Any]:
     if "=" not in text:
         raise ParamError([{"field": "", "msg": f"expected NAME=VALUE, got {text!r}"}])
     name, raw = (s.strip() for s in text.split("=", 1))
-    index = {f.name: f for f in fields()}
+    index = field_index()
     info = index.get(name)
     if info is None:
         raise ParamError([{"field": name, "msg": f"unknown parameter {name!r} "

@@ -49,6 +49,16 @@ class Row:
         return _getter(self)
 
     @classmethod
+    def unknown(cls, **known: float) -> Row:
+        """A row of what a runner knows (``known``, by field name): every other number is
+        NaN (not known), every other flag, pin and duty 0 (not raised, not driven)."""
+        wrong = sorted(set(known) - set(FIELDS))
+        if wrong:
+            raise TypeError(f"not a Row field: {', '.join(wrong)}")
+        return cls(*(known.get(name, 0 if integral else NAN)
+                     for name, integral in zip(FIELDS, INTEGRAL, strict=True)))
+
+    @classmethod
     def of(cls, values: Sequence[float]) -> Row:
         """A row from values in column order (e.g. one line of the telemetry ring)."""
         if len(values) != WIDTH:

@@ -389,6 +389,16 @@ class RawFrame:
     pwm: int
     flags: int  # bit 0 armed, bit 1 watchdog tripped
 
+    @property
+    def armed(self) -> bool:
+        """The robot's safety lets the motor run (flags bit 0)."""
+        return bool(self.flags & 1)
+
+    @property
+    def watchdog(self) -> bool:
+        """The robot's watchdog has tripped and holds the wheel stopped (flags bit 1)."""
+        return bool(self.flags & 2)
+
 
 @dataclass(frozen=True, slots=True)
 class Event:

@@ -1,8 +1,9 @@
 """The real robot on a serial link as a Runner: the lab's Session drives it like a bike.
 
 ``SerialRunner`` holds the link (connect, supervise, reconnect), the robot's mode, its
-parameter writes and its gains file; its ``session`` is the ``app.runtime.session.Session``
-every display and UI uses. While connected that session is attached to the registry
+parameter writes and its gains file. The Lab builds it, then the
+``app.runtime.session.Session`` over it (id ``robot``) that every display and UI uses;
+``session`` is that Session. While connected that session is attached to the registry
 under the id ``robot``, so ``/lab/?session=robot`` shows the real robot in the same 3D
 view, plots and panel.
 
@@ -28,9 +29,10 @@ calibration from here (``refusals`` says why, and the Session refuses those with
 reason). Who may drive it is the web layer's rule.
 
 The address checks and the link's errors are in ``app.robot.link``, the values as text
-and the gains file in ``app.robot.gains``. What is left here (about 600 lines) is one
+and the gains file in ``app.robot.gains``. What is left here (over 600 lines) is one
 state machine: link, mode, writes and frames share one lock and one client, and a part
-taken out would reach back into the others.
+taken out would reach back into the others. Displays that show the link's state
+subscribe with ``watch_status`` and unsubscribe themselves when they close.
 """
 
 from __future__ import annotations
@@ -56,8 +58,8 @@ from app.core.actions import (
     Speed,
     Step,
 )
-from app.core.params import LabParams, ParamError, apply_patch, fields, flatten, unflatten
-from app.core.row import NAN, Row
+from app.core.params import LabParams, ParamError, apply_patch, field_index, flatten, unflatten
+from app.core.row import Row
 from app.core.simbike import brain_config
 from app.robot import protocol as proto
 from app.robot.client import RobotClient, RobotError, RobotTimeout
@@ -82,7 +84,7 @@ MODES = ("tune", "pass", "stop")
 TEL_HZ = 50
 HEARTBEAT_S = 0.25
 RETRY_S = 1.0
-LAB_FIELDS = {f.name: f for f in fields()}
+LAB_FIELDS = field_index()
 HOST_SECTIONS = ("estimator.", "controller.")  # the server's brain in passthrough
 
 
@@ -104,6 +106,8 @@ class SerialRunner:
     kind = "serial"
     capabilities: frozenset[type[Action]] = frozenset({SetParams})
     refusals = REFUSALS
+    paused = False  # a real robot keeps its own time, at 1×
+    speed = 1.0
 
     def __init__(self, registry=None, *, base_params: LabParams | None = None,
                  timeout_s: float = 0.3, retries: int = 3, ready_timeout_s: float = 3.0,
@@ -121,7 +125,7 @@ class SerialRunner:
 
         self.client: RobotClient | None = None
         self.url: str | None = None
-        self.mode = "tune"  # the mode the operator chose
+        self.mode = "tune"  # the mode the teacher chose
         self.link_state = "disconnected"  # disconnected | connecting | connected | lost
         self.last_error = ""
         self.link_losses = 0
@@ -132,11 +136,17 @@ class SerialRunner:
         self._stop = threading.Event()
         self._supervisor: threading.Thread | None = None
         self._connect_lock = threading.Lock()
-        self._status_views: list[tuple[Any, Callable[[], None]]] = []
+        self._status_views: list[Callable[[], None]] = []  # replaced, never mutated
         self._tel: proto.Telemetry | None = None
         self._raw: proto.RawFrame | None = None
         self._pass = _PassStats()
-        self.session = Session(self.base_params, session_id=ROBOT_ID, runner=self)
+
+    @property
+    def session(self) -> Session:
+        """The Session over this runner (the one that started it)."""
+        if not isinstance(self._sink, Session):
+            raise LookupError("no Session drives this robot yet")
+        return self._sink
 
     # ---- the Runner interface ------------------------------------------------------------
     def start(self, sink: RowSink) -> Calibration:
@@ -280,7 +290,7 @@ class SerialRunner:
                     self._refresh_views()  # the panel's line of the robot's loop figures
                     if self.mode == "pass" and hb.get("mode") == "stop":
                         # The robot's staged failsafe disarmed it after a stall of the link
-                        # (EVT LATE, WDT, DISARM); the operator still wants passthrough.
+                        # (EVT LATE, WDT, DISARM); the teacher still wants passthrough.
                         self._log("the robot disarmed after the link stalled: passthrough again")
                         self._enter_mode("pass")
                     if client.reset_detected.is_set():  # it rebooted: RAM values are back
@@ -384,12 +394,9 @@ class SerialRunner:
         self._pass = _PassStats()
         if self._sink is not None:
             self._sink.restart(FIRMWARE_RATE_HZ)
-            self._sink.put(Row(  # nothing heard yet
-                t_s=0.0, lean_deg=NAN, lean_est_deg=0.0, gravity_lean_deg=NAN,
-                lean_rate_deg_s=0.0, wheel_speed_rad_s=NAN, wheel_speed_est_rad_s=0.0,
-                wheel_angle_rad=0.0, pwm_duty=0, in1=0, in2=0, motor_current_a=NAN,
-                motor_torque_nm=NAN, torque_demand_nm=0.0, current_limited=0,
-                push_force_n=NAN, armed=0, fallen=0, watchdog=0).values())
+            self._sink.put(Row.unknown(  # nothing heard yet
+                t_s=0.0, lean_est_deg=0.0, lean_rate_deg_s=0.0, wheel_speed_est_rad_s=0.0,
+                wheel_angle_rad=0.0, torque_demand_nm=0.0).values())
 
     def _advance(self, cycle: int) -> float:
         """Robot time from its loop counter (it wraps at 65536)."""
@@ -406,14 +413,11 @@ class SerialRunner:
             dt = self._advance(tel.cycle)
             self._tel = tel
             self._wheel_angle += tel.wheel_speed_rad_s * dt
-            row = Row(
-                t_s=self._t_s, lean_deg=NAN, lean_est_deg=tel.lean_deg, gravity_lean_deg=NAN,
-                lean_rate_deg_s=tel.lean_rate_deg_s, wheel_speed_rad_s=NAN,
+            row = Row.unknown(
+                t_s=self._t_s, lean_est_deg=tel.lean_deg, lean_rate_deg_s=tel.lean_rate_deg_s,
                 wheel_speed_est_rad_s=tel.wheel_speed_rad_s, wheel_angle_rad=self._wheel_angle,
-                pwm_duty=tel.pwm, in1=tel.in1, in2=tel.in2, motor_current_a=NAN,
-                motor_torque_nm=NAN, torque_demand_nm=tel.torque_nm,
-                current_limited=0, push_force_n=NAN, armed=int(tel.armed), fallen=0,
-                watchdog=0)
+                pwm_duty=tel.pwm, in1=tel.in1, in2=tel.in2, torque_demand_nm=tel.torque_nm,
+                armed=int(tel.armed))
         if self._sink is not None:
             self._sink.put(row.values())
 
@@ -438,23 +442,20 @@ class SerialRunner:
             st = self._pass
             st.commands += 1
             st.cycle_s.append(t1 - t0)
-            tripped = bool(raw.flags & 2)
+            tripped = raw.watchdog
             if tripped and not st.tripped:
                 st.watchdog_trips += 1
             st.tripped = tripped
             self._raw = raw
             self._wheel_angle += brain.wheel_speed_rad_s * dt
-            row = Row(
-                t_s=self._t_s, lean_deg=NAN, lean_est_deg=math.degrees(brain.lean_rad),
+            row = Row.unknown(
+                t_s=self._t_s, lean_est_deg=math.degrees(brain.lean_rad),
                 gravity_lean_deg=math.degrees(brain.gravity_lean_rad),
                 lean_rate_deg_s=math.degrees(brain.lean_rate_rad_s),
-                wheel_speed_rad_s=NAN,
                 wheel_speed_est_rad_s=brain.wheel_speed_rad_s, wheel_angle_rad=self._wheel_angle,
-                pwm_duty=raw.pwm, in1=raw.in1, in2=raw.in2, motor_current_a=NAN,
-                motor_torque_nm=NAN, torque_demand_nm=brain.torque_demand_nm,
-                current_limited=0, push_force_n=NAN,
-                armed=int(bool(raw.flags & 1) and not raw.flags & 2), fallen=0,
-                watchdog=int(bool(raw.flags & 2)))
+                pwm_duty=raw.pwm, in1=raw.in1, in2=raw.in2,
+                torque_demand_nm=brain.torque_demand_nm,
+                armed=int(raw.armed and not raw.watchdog), watchdog=int(raw.watchdog))
         if self._sink is not None:
             self._sink.put(row.values())
 
@@ -649,9 +650,16 @@ class SerialRunner:
         warnings = [e for e in self.events if "watchdog" in e or "robot event" in e or "disarmed" in e]
         return text + (f"; last warning: {warnings[-1]}" if warnings else "")
 
-    def watch_status(self, client: Any, update: Callable[[], None]) -> None:
-        """Call ``update`` when the link changes, while ``client`` (a viser client) is here."""
-        self._status_views.append((client, update))
+    def watch_status(self, update: Callable[[], None]) -> Callable[[], None]:
+        """Call ``update`` when the link changes; returns the call that stops it (a display
+        makes that call when it closes). A watcher that raises is dropped."""
+        with self.lock:
+            self._status_views = [*self._status_views, update]
+
+        def unwatch() -> None:
+            with self.lock:
+                self._status_views = [u for u in self._status_views if u is not update]
+        return unwatch
 
     def _status_changed(self) -> None:
         self._refresh_views()
@@ -659,17 +667,15 @@ class SerialRunner:
             self._sink.adopt()
 
     def _refresh_views(self) -> None:
-        keep = []
-        for client, update in list(self._status_views):
-            server = getattr(client, "_viser_server", None)
-            if server is not None and client.client_id not in server.get_clients():
-                continue
+        failed = []
+        for update in self._status_views:
             try:
                 update()
-                keep.append((client, update))
             except Exception:
-                pass
-        self._status_views = keep
+                failed.append(update)
+        if failed:
+            with self.lock:
+                self._status_views = [u for u in self._status_views if u not in failed]
 
 
 class _PassStats:

@@ -9,6 +9,10 @@
   and the deadline skips ahead: it never bursts to catch up, so a stall shows as lost
   time, not as a bike suddenly racing.
 - It publishes its achieved rate, p99 period error and overrun count.
+
+``BikeLoop`` is what the server holds of whichever loop steps its bikes: a
+``RealTimeLoop`` in this process, or the bikes' ``Worker`` (whose loop runs in its own
+process and sends its statistics back).
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -42,6 +47,19 @@ class LoopStats:
         return dict(self.__dict__)
 
 
+class BikeLoop(Protocol):
+    """The loop that steps a server's bikes, as the server starts, stops and watches it."""
+
+    def start(self) -> None: ...
+
+    def stop(self, timeout: float = 5.0) -> None: ...
+
+    def stats(self) -> LoopStats: ...
+
+    @property
+    def overruns(self) -> int: ...
+
+
 def raise_priority() -> None:
     """Ask the OS to wake the calling thread ahead of other programs (where allowed).
 
@@ -61,11 +79,18 @@ def raise_priority() -> None:
 
 
 class RealTimeLoop:
-    """A thread calling ``tick(period_s)`` on each session at a fixed wall rate."""
+    """A thread calling ``tick(period_s)`` on each session at a fixed wall rate.
+
+    ``clock`` and ``sleep`` are the wall clock it keeps time by (``time.perf_counter`` and
+    ``time.sleep`` unless a test gives others), as for ``Pacer``.
+    """
 
     def __init__(self, sessions: Callable[[], Iterable], tick_hz: float = 200.0,
-                 window: int = 2000) -> None:
+                 window: int = 2000, clock: Callable[[], float] = time.perf_counter,
+                 sleep: Callable[[float], object] = time.sleep) -> None:
         self.sessions = sessions
+        self.clock = clock
+        self.sleep = sleep
         self.tick_hz = tick_hz
         self.period_s = 1.0 / tick_hz
         self._errors: deque[float] = deque(maxlen=window)
@@ -85,8 +110,10 @@ class RealTimeLoop:
         self._thread.start()
 
     def stop(self, timeout: float = 5.0) -> None:
+        """Stop the loop and wait for its thread; from the loop's own thread (inside a
+        tick) it only asks, and the loop ends after that tick."""
         self._stop.set()
-        if self._thread is not None:
+        if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout)
             self._thread = None
 
@@ -97,9 +124,9 @@ class RealTimeLoop:
     def _run(self) -> None:
         raise_priority()
         period = self.period_s
-        clock = time.perf_counter
+        clock = self.clock
         # No spinning while waiting: the CPU is shared with viser.
-        pacer = Pacer(period, clock, time.sleep)
+        pacer = Pacer(period, clock, self.sleep)
         while not self._stop.is_set():
             before = pacer.overruns
             late = pacer.wait()
@@ -136,11 +163,3 @@ class RealTimeLoop:
             ticks=ticks,
             busy_fraction=float(np.mean(busy) / self.period_s),
         )
-
-    def reset_stats(self) -> None:
-        with self._lock:
-            self._errors.clear()
-            self._tick_times.clear()
-            self._busy.clear()
-            self.overruns = 0
-            self.ticks = 0

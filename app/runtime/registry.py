@@ -5,15 +5,18 @@
 - ``per_student`` mode: each browser gets a session of its own, found again by its id
   after a reload; idle sessions are reaped after ``idle_s``, and new ones are refused
   past ``cap``.
+
+The registry composes each bike: its runner first (``runner_factory``: in this process,
+or in the bikes' worker), then the ``Session`` over it.
 """
 
 from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable
 
 from app.core.params import LabParams
+from app.runtime.runner import InProcessRunner, RunnerFactory
 from app.runtime.session import Session
 
 
@@ -30,7 +33,7 @@ def _close(session: Session | None) -> None:
 class SessionRegistry:
     def __init__(self, params: LabParams | None = None, mode: str = "shared",
                  cap: int = 40, idle_s: float = 1800.0, seed: int = 0,
-                 session_factory: Callable[..., Session] = Session) -> None:
+                 runner_factory: RunnerFactory = InProcessRunner) -> None:
         if mode not in ("shared", "per_student"):
             raise ValueError("mode must be 'shared' or 'per_student'")
         self.mode = mode
@@ -39,9 +42,9 @@ class SessionRegistry:
         self.base_params = params or LabParams()
         self._seed = seed
         self._lock = threading.Lock()
-        # Builds each bike: an in-process Session, or one stepped in the bikes' own process.
-        self.session_factory = session_factory
-        self.main = session_factory(self.base_params, seed=seed, session_id="main")
+        # Builds each bike's runner: in this process, or in the bikes' worker process.
+        self.runner_factory = runner_factory
+        self.main = self._compose(self.base_params, seed, "main")
         self._sessions: dict[str, Session] = {"main": self.main}
         self.locked: frozenset[str] = frozenset()
         self.challenge = ""
@@ -49,6 +52,10 @@ class SessionRegistry:
         # Sessions found by id only (a real robot on a serial link): not stepped by the
         # loop, not listed or reaped, never a visitor's own bike.
         self._attached: dict[str, object] = {}
+
+    def _compose(self, params: LabParams, seed: int, session_id: str | None = None) -> Session:
+        """A bike: its runner first, then the Session over it (which starts it)."""
+        return Session(self.runner_factory(params, seed), session_id=session_id)
 
     def all(self) -> list[Session]:
         with self._lock:
@@ -73,7 +80,7 @@ class SessionRegistry:
                 raise CapacityError(
                     f"this lab is full ({self.cap} bikes); ask the teacher to raise the cap")
             self._seed += 1
-            s = self.session_factory(params or self.base_params, seed=self._seed)
+            s = self._compose(params or self.base_params, self._seed)
             s.locked = self.locked
             s.challenge = self.challenge
             self._sessions[s.id] = s

@@ -6,12 +6,17 @@ real robot on a serial link (``app.robot.runner``). It takes typed, frozen comma
 ``app.core.actions`` models) and says which it can take (``capabilities``; why not, for
 the rest, in ``refusals``). It delivers one ``Row`` per control period to a ``RowSink``,
 the Session, in order, from whichever thread moves the bike.
+
+The order of composition is always the same: the runner is built first (by the registry
+through its ``RunnerFactory``, or by the Lab for the real robot), then the Session over it,
+which starts it. The runner holds what it runs with (``params``, ``paused``, ``speed``);
+the Session reads them from it and keeps no copy.
 """
 
 from __future__ import annotations
 
 import threading
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -58,9 +63,24 @@ class RowSink(Protocol):
 
 @runtime_checkable
 class Runner(Protocol):
+    """What moves one bike. It is built first and a Session is then built over it (the
+    registry and the Lab compose them in that order); a runner never builds a Session."""
+
     kind: str  # "in_process", "worker" or "serial"
     capabilities: frozenset[type[Action]]
     refusals: Mapping[type[Action], str]  # why each other command cannot be done
+
+    @property
+    def params(self) -> LabParams:
+        """The parameters the bike runs with (the Session starts from these)."""
+
+    @property
+    def paused(self) -> bool:
+        """Whether the bike's time stands still (a real robot's never does)."""
+
+    @property
+    def speed(self) -> float:
+        """Simulated seconds per wall second (1 for a real robot)."""
 
     def start(self, sink: RowSink) -> Calibration:
         """Begin delivering rows to ``sink`` (the first at once, where there is one)."""
@@ -79,6 +99,11 @@ class Runner(Protocol):
         """Free what the runner holds elsewhere."""
 
 
+RunnerFactory = Callable[[LabParams, int], Runner]
+"""How the registry builds a bike's runner from its parameters and seed
+(``InProcessRunner`` itself, or ``Worker.runner``)."""
+
+
 class InProcessRunner:
     """A SimBike stepped in this process, in whole control periods of wall time × speed."""
 
@@ -86,9 +111,10 @@ class InProcessRunner:
     capabilities = SIM_COMMANDS
     refusals: Mapping[type[Action], str] = {}
 
-    def __init__(self, params: LabParams, seed: int = 0, lean_deg: float = 2.0) -> None:
+    def __init__(self, params: LabParams | None = None, seed: int = 0,
+                 lean_deg: float = 2.0) -> None:
         self.lock = threading.RLock()
-        self.bike = SimBike(params, seed=seed, lean_deg=lean_deg)
+        self.bike = SimBike(params or LabParams(), seed=seed, lean_deg=lean_deg)
         self.paused = False
         self.speed = 1.0
         self._step_requests = 0

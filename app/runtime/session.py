@@ -37,7 +37,7 @@ from app.core.actions import (
 )
 from app.core.params import LabParams, apply_patch
 from app.core.row import FIELDS, INDEX, Row
-from app.runtime.runner import InProcessRunner, Runner
+from app.runtime.runner import Runner
 from app.runtime.status import Status, classify, flag_names, render
 from app.runtime.telemetry import TelemetryRing
 from control.calibration import Calibration
@@ -108,20 +108,19 @@ def _or(truth: float, belief: float) -> float:
 class Session:
     """One bike: parameters, status, telemetry and listeners over a Runner."""
 
-    def __init__(self, params: LabParams | None = None, seed: int = 0,
-                 session_id: str | None = None, lean_deg: float = 2.0,
-                 runner: Runner | None = None) -> None:
+    def __init__(self, runner: Runner, session_id: str | None = None) -> None:
+        """The Session over ``runner`` (built first, by the registry or the Lab), which it
+        starts: its first row arrives now, where it has one."""
         self.id = session_id or secrets.token_urlsafe(6)
         self.lock = threading.RLock()
-        self.params = params or LabParams()
-        self.seed = seed
+        self.runner: Runner = runner
+        self.params: LabParams = runner.params
         self.params_version = 0
-        self.paused = False
-        self.speed = 1.0
         self.created_at = time.monotonic()
         self.last_seen = self.created_at
         self.steps = 0
-        self.listeners: list[Callable[[Session], None]] = []
+        self._listeners: list[Callable[[Session], None]] = []  # replaced, never mutated
+        self._listeners_lock = threading.Lock()  # its own: a listener may hold any other
         self.last_push_ns = 0.0
         # What the teacher locked, for the panel to show (the web layer's rules enforce it).
         self.locked: frozenset[str] = frozenset()
@@ -131,8 +130,7 @@ class Session:
         self._latest: tuple | None = None
         self._notify_on_row = False
         self._notify_due = False
-        self.runner: Runner = runner or InProcessRunner(self.params, seed, lean_deg)
-        self.calibration: Calibration = self.runner.start(self)
+        self.calibration: Calibration = runner.start(self)
 
     # ---- what the runner can do ---------------------------------------------------------
     @property
@@ -143,6 +141,16 @@ class Session:
     def capabilities(self) -> frozenset[str]:
         """The commands this bike takes, by name (``push``, ``reset``, ...)."""
         return frozenset(c.__name__.lower() for c in self.runner.capabilities)
+
+    @property
+    def paused(self) -> bool:
+        """Whether the bike's time stands still (the runner's, never a copy)."""
+        return self.runner.paused
+
+    @property
+    def speed(self) -> float:
+        """Simulated seconds per wall second (the runner's)."""
+        return self.runner.speed
 
     @property
     def dt_control(self) -> float:
@@ -190,13 +198,11 @@ class Session:
     def pause(self) -> None:
         with self.lock:
             self._apply(Pause())
-            self.paused = True
         self.notify()
 
     def resume(self) -> None:
         with self.lock:
             self._apply(Resume())
-            self.paused = False
         self.notify()
 
     def single_step(self, periods: int = 1) -> None:
@@ -204,14 +210,12 @@ class Session:
         command = checked(Step, periods=periods)
         with self.lock:
             self._apply(command)
-            self.paused = True
         self.notify()
 
     def set_speed(self, speed: float) -> None:
         command = checked(Speed, speed=speed)
         with self.lock:
             self._apply(command)
-            self.speed = command.speed
         self.notify()
 
     def apply_calibration(self, calibration: Calibration) -> None:
@@ -356,9 +360,19 @@ class Session:
         self.notify()
         return new
 
+    def subscribe(self, listener: Callable[[Session], None]) -> None:
+        """Call ``listener(session)`` whenever the bike changes (a display re-reads it)."""
+        with self._listeners_lock:
+            self._listeners = [*self._listeners, listener]
+
+    def unsubscribe(self, listener: Callable[[Session], None]) -> None:
+        """Stop calling ``listener`` (nothing happens if it was not subscribed)."""
+        with self._listeners_lock:
+            self._listeners = [fn for fn in self._listeners if fn != listener]
+
     def notify(self) -> None:
         """Tell every listener the bike changed (a display re-reads it)."""
-        for fn in list(self.listeners):
+        for fn in self._listeners:
             try:
                 fn(self)
             except Exception:  # a broken display must never stop the bike

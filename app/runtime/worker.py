@@ -1,11 +1,12 @@
-"""The bikes in a process of their own: the real-time loop gets a GIL nobody else holds.
+"""The bikes' worker: a process of their own, where the real-time loop gets a GIL nobody
+else holds.
 
 In one process the loop shares the GIL with uvicorn's event loop, viser's event loop and
 the 3D display thread; with a classroom of bikes it falls behind real time although the
-bikes' own work fits easily in each period. A ``SimHost`` starts one worker process (a
+bikes' own work fits easily in each period. A ``Worker`` starts one worker process (a
 fresh interpreter: the server already runs threads) that runs a ``RealTimeLoop`` over
-plain ``InProcessRunner`` objects. The server holds a ``Session`` for each bike, over a
-``WorkerRunner``:
+plain ``InProcessRunner`` objects. For each bike the server holds a ``WorkerRunner``
+(``Worker.runner``, the registry's runner factory) and a ``Session`` over it:
 
 - the Session validates every action first (a bad value raises there and nothing is
   sent), then the command, a frozen ``app.core.actions`` model, goes to the worker; each
@@ -15,7 +16,8 @@ plain ``InProcessRunner`` objects. The server holds a ``Session`` for each bike,
   each bike's rows to its Session, in order.
 
 The worker exits when the server stops it, and on its own when the server dies (its end
-of the command pipe closes, or its parent process is gone).
+of the command pipe closes, or its parent process is gone). To the server the ``Worker``
+is the loop that steps its bikes (``app.runtime.loop.BikeLoop``: start, stop, ``stats``).
 """
 
 from __future__ import annotations
@@ -25,7 +27,6 @@ import fcntl
 import gc
 import itertools
 import os
-import secrets
 import subprocess
 import sys
 import threading
@@ -36,12 +37,11 @@ from typing import Any
 
 import numpy as np
 
-from app.core.actions import Action
+from app.core.actions import Action, Pause, Resume, SetParams, Speed, Step
 from app.core.params import LabParams
 from app.core.row import WIDTH
 from app.runtime.loop import LoopStats, RealTimeLoop, raise_priority
 from app.runtime.runner import SIM_COMMANDS, InProcessRunner, RowSink
-from app.runtime.session import Session
 from app.runtime.status import SIMULATED, LinkInfo
 from control.calibration import Calibration
 
@@ -52,8 +52,8 @@ DATA_PIPE_BYTES = 1 << 20
 _EMPTY = np.empty((0, WIDTH))
 
 
-class HostError(RuntimeError):
-    """The bikes' process did not answer, or failed a command."""
+class WorkerError(RuntimeError):
+    """The bikes' worker process did not answer, or failed a command."""
 
 
 # ---- the worker process -------------------------------------------------------------------
@@ -79,21 +79,23 @@ class _Outbox:
         pass
 
 
-class _Hosted:
-    """One bike in the worker: its runner and the rows it has not sent yet."""
+class _Bike:
+    """One bike in the worker process: its runner and the rows it has not sent yet."""
 
     def __init__(self, runner: InProcessRunner) -> None:
         self.runner = runner
         self.outbox = _Outbox()
 
 
-class _Worker:
+class _Process:
+    """The worker process's side: the loop over its bikes, the commands, the batches."""
+
     def __init__(self, commands, data) -> None:
         self.commands = commands
         self.data = data
         self.send_lock = threading.Lock()
-        self.bikes: dict[str, _Hosted] = {}
-        self.hosted: list[tuple[str, _Hosted]] = []
+        self.bikes: dict[str, _Bike] = {}
+        self.listed: list[tuple[str, _Bike]] = []
         self.order: list[InProcessRunner] = []
         self.done: list[tuple[int, Any]] = []  # acknowledgements of commands just applied
         self.due: list[tuple[int, Any]] = []  # ... of those applied before this tick began
@@ -114,12 +116,12 @@ class _Worker:
     def tick(self, period: float) -> int:
         """Called by the loop after every bike: send this tick's batch."""
         heads, rows = [], []
-        for sid, b in self.hosted:  # a snapshot: the command thread replaces, never mutates
+        for key, b in self.listed:  # a snapshot: the command thread replaces, never mutates
             with b.runner.lock:
                 out, b.outbox.rows = b.outbox.rows, []
                 restarted, b.outbox.restarted = b.outbox.restarted, 0.0
             if out or restarted:
-                heads.append((sid, len(out), restarted))
+                heads.append((key, len(out), restarted))
                 rows.extend(out)
         with self.done_lock:
             acks, self.due = self.due, []
@@ -130,7 +132,7 @@ class _Worker:
             stats = self.loop.stats()
             if os.getppid() != self.parent:  # the server is gone
                 self.alive = False
-                self.loop._stop.set()
+                self.loop.stop()  # from the loop's own thread: it ends after this tick
                 with contextlib.suppress(OSError):
                     self.commands.close()
         block = (np.array(rows, dtype=np.float64) if rows else _EMPTY).tobytes()
@@ -139,26 +141,26 @@ class _Worker:
                 self.data.send((heads, block, acks, stats))
         except (OSError, EOFError, ValueError):
             self.alive = False
-            self.loop._stop.set()
+            self.loop.stop()
         return 0
 
-    def apply(self, sid: str, command: Any) -> Any:
+    def apply(self, key: str, command: Any) -> Any:
         if isinstance(command, tuple) and command[0] == "create":
             _, params, seed, lean_deg = command
-            b = _Hosted(InProcessRunner(params, seed, lean_deg))
+            b = _Bike(InProcessRunner(params, seed, lean_deg))
             calibration = b.runner.start(b.outbox)
-            self.bikes[sid] = b
-            self._listed()
+            self.bikes[key] = b
+            self._relist()
             return calibration
         if command == "remove":
-            if self.bikes.pop(sid, None) is not None:
-                self._listed()
+            if self.bikes.pop(key, None) is not None:
+                self._relist()
             return None
-        return self.bikes[sid].runner.apply(command)
+        return self.bikes[key].runner.apply(command)
 
-    def _listed(self) -> None:
-        self.hosted = list(self.bikes.items())
-        self.order = [b.runner for _, b in self.hosted]
+    def _relist(self) -> None:
+        self.listed = list(self.bikes.items())
+        self.order = [b.runner for _, b in self.listed]
 
     def run(self) -> None:
         sys.setswitchinterval(0.001)
@@ -187,13 +189,15 @@ def _worker_main(command_fd: int, data_fd: int) -> None:
     data = Connection(data_fd, readable=False)
     with contextlib.suppress(AttributeError, OSError):  # the bikes ahead of the web server
         os.setpriority(os.PRIO_PROCESS, 0, -10)
-    _Worker(commands, data).run()
+    _Process(commands, data).run()
 
 
 # ---- the server's side ----------------------------------------------------------------------
 
-class SimHost:
-    """One worker process running every bike's loop; looks like a RealTimeLoop to the server."""
+class Worker:
+    """The server's side of the bikes' worker process: it starts and stops the process,
+    builds each bike's ``WorkerRunner``, carries their commands and delivers their rows.
+    To the server it is the loop that steps those bikes (``stats``, ``overruns``)."""
 
     def __init__(self, tick_hz: float = 200.0) -> None:
         self.tick_hz = tick_hz
@@ -202,6 +206,7 @@ class SimHost:
         self._data = None
         self._send_lock = threading.Lock()
         self._seq = itertools.count(1)
+        self._keys = itertools.count(1)
         self._waiting: dict[int, list] = {}
         self._waiting_lock = threading.Lock()
         self._runners: dict[str, WorkerRunner] = {}
@@ -262,31 +267,36 @@ class SimHost:
     def running(self) -> bool:
         return self._proc is not None and self._proc.poll() is None
 
-    # ---- what the server reads, as from a RealTimeLoop ---------------------------------
-    def loop_stats(self) -> LoopStats:
-        return self._stats
-
+    # ---- what the server reads of the loop over there ---------------------------------
     def stats(self) -> LoopStats:
+        """The worker loop's statistics, as it last sent them (twice a second)."""
         return self._stats
 
     @property
     def overruns(self) -> int:
         return self._stats.overruns
 
-    # ---- sessions ---------------------------------------------------------------------
-    def session(self, params: LabParams | None = None, seed: int = 0,
-                session_id: str | None = None, lean_deg: float = 2.0) -> Session:
-        """A new bike in the worker (the registry's session factory)."""
+    # ---- bikes ------------------------------------------------------------------------
+    def runner(self, params: LabParams | None = None, seed: int = 0,
+               lean_deg: float = 2.0) -> WorkerRunner:
+        """A new bike's runner (the registry's runner factory); the bike is made in the
+        worker when a Session starts the runner."""
         self.start()
-        params = params or LabParams()
-        sid = session_id or secrets.token_urlsafe(6)
-        runner = WorkerRunner(self, sid, params, seed, lean_deg)
-        return Session(params, seed=seed, session_id=sid, runner=runner)
+        return WorkerRunner(self, f"b{next(self._keys)}", params or LabParams(), seed, lean_deg)
+
+    def open(self, runner: WorkerRunner, create: tuple) -> Calibration:
+        """Make ``runner``'s bike in the worker; its rows are delivered to it from now."""
+        self._runners[runner.key] = runner
+        try:
+            return self.command((runner.key, create), timeout=CREATE_TIMEOUT_S)
+        except Exception:
+            self._runners.pop(runner.key, None)
+            raise
 
     def command(self, msg: tuple, timeout: float = COMMAND_TIMEOUT_S) -> Any:
         """Send one command and wait until the worker has applied it and run a tick after it."""
         if self._proc is None:
-            raise HostError("the bikes' process is not running")
+            raise WorkerError("the bikes' process is not running")
         seq = next(self._seq)
         slot = [threading.Event(), None]
         with self._waiting_lock:
@@ -295,21 +305,22 @@ class SimHost:
             with self._send_lock:
                 self._commands.send((seq, msg))
             if not slot[0].wait(timeout):
-                raise HostError(f"the bikes' process did not answer {msg[1]!r} in {timeout} s")
+                raise WorkerError(f"the bikes' process did not answer {msg[1]!r} in {timeout} s")
         except (OSError, ValueError) as exc:
-            raise HostError(f"the bikes' process is gone: {exc}") from None
+            raise WorkerError(f"the bikes' process is gone: {exc}") from None
         finally:
             with self._waiting_lock:
                 self._waiting.pop(seq, None)
         status, value = slot[1]
         if status != "ok":
-            raise HostError(value)
+            raise WorkerError(value)
         return value
 
-    def forget(self, session_id: str) -> None:
-        self._runners.pop(session_id, None)
-        with contextlib.suppress(HostError):
-            self.command((session_id, "remove"))
+    def forget(self, key: str) -> None:
+        """Drop the bike ``key`` from the worker (its runner was closed)."""
+        self._runners.pop(key, None)
+        with contextlib.suppress(WorkerError):
+            self.command((key, "remove"))
 
     def _fail_waiting(self, reason: str) -> None:
         with self._waiting_lock:
@@ -329,8 +340,8 @@ class SimHost:
                 break
             rows = np.frombuffer(block, dtype=np.float64).reshape(-1, width)
             i = 0
-            for sid, n, restarted in heads:
-                r = self._runners.get(sid)
+            for key, n, restarted in heads:
+                r = self._runners.get(key)
                 if r is not None:
                     r.deliver(rows[i:i + n], restarted)
                 i += n
@@ -347,27 +358,28 @@ class SimHost:
 
 
 class WorkerRunner:
-    """A bike stepped in the worker process: commands go there, its rows come back."""
+    """A bike stepped in the worker process: commands go there, its rows come back.
+
+    ``paused`` and ``speed`` are what it last had the worker apply (the worker holds them
+    for its loop; nothing else changes them there)."""
 
     kind = "worker"
     capabilities = SIM_COMMANDS
     refusals: Mapping[type[Action], str] = {}
 
-    def __init__(self, host: SimHost, session_id: str, params: LabParams, seed: int = 0,
+    def __init__(self, worker: Worker, key: str, params: LabParams, seed: int = 0,
                  lean_deg: float = 2.0) -> None:
-        self.host = host
-        self.id = session_id
+        self.worker = worker
+        self.key = key  # the bike's name in the worker's pipe
+        self.params = params
+        self.paused = False
+        self.speed = 1.0
         self._create = ("create", params, seed, lean_deg)
         self._sink: RowSink | None = None
 
     def start(self, sink: RowSink) -> Calibration:
         self._sink = sink
-        self.host._runners[self.id] = self
-        try:
-            return self.host.command((self.id, self._create), timeout=CREATE_TIMEOUT_S)
-        except Exception:
-            self.host._runners.pop(self.id, None)
-            raise
+        return self.worker.open(self, self._create)
 
     def deliver(self, rows: np.ndarray, restarted: float) -> None:
         """From the receiver thread: this bike's rows of one batch, in order."""
@@ -379,7 +391,17 @@ class WorkerRunner:
         sink.put_block(rows)
 
     def apply(self, command: Action) -> Any:
-        return self.host.command((self.id, command))
+        result = self.worker.command((self.key, command))
+        match command:
+            case Pause() | Step():
+                self.paused = True
+            case Resume():
+                self.paused = False
+            case Speed(speed=v):
+                self.speed = v
+            case SetParams():
+                self.params = result if isinstance(result, LabParams) else command.params
+        return result
 
     def tick(self, tick_s: float) -> int:
         return 0  # the worker paces this bike
@@ -390,7 +412,7 @@ class WorkerRunner:
     def close(self) -> None:
         """Drop this bike from the worker (the registry reaped or removed it)."""
         self._sink = None
-        self.host.forget(self.id)
+        self.worker.forget(self.key)
 
 
-__all__ = ["HostError", "SimHost", "WorkerRunner"]
+__all__ = ["Worker", "WorkerError", "WorkerRunner"]

@@ -53,6 +53,8 @@ class ClientView:
     scene: BikeScene
     panel: Panel
     failures: int = 0  # consecutive failed updates
+    # Called when the view goes (what its panel's extra folders watch, they stop watching).
+    closers: list[Callable[[], None]] = field(default_factory=list)
     # Held while this view is being updated: the display thread and a learner's own
     # callback (which poses the change it just applied) never interleave their batches.
     lock: threading.Lock = field(default_factory=threading.Lock)
@@ -64,17 +66,19 @@ class Lab3D:
     def __init__(self, server: viser.ViserServer,
                  session_for_client: Callable[[viser.ClientHandle], Session],
                  rate_hz: float = SCENE_HZ,
-                 panel_hooks: list[Callable[[viser.ClientHandle, Session], None]] | None = None,
-                 ) -> None:
+                 panel_hooks: list[Callable[[viser.ClientHandle, Session],
+                                            Callable[[], None] | None]] | None = None,
+                 loop_stats: Callable[[], object] | None = None) -> None:
         self.server = server
         self.session_for_client = session_for_client
-        # Extra folders added below each client's panel (e.g. the serial robot's).
+        # Extra folders added below each client's panel (e.g. the serial robot's); a hook
+        # may return a call to make when the client goes (it stops watching what it shows).
         self.panel_hooks = list(panel_hooks or ())
         self.period_s = 1.0 / rate_hz
         self.max_rate_hz = rate_hz
         self._tick_times: collections.deque[float] = collections.deque(maxlen=300)
-        # The real-time loop's statistics, shown in the teacher's panel (set by the server).
-        self.loop_stats: Callable[[], object] | None = None
+        # The real-time loop's statistics, shown in the teacher's panel.
+        self.loop_stats = loop_stats
         self._loop_text = ""
         self._views: dict[int, ClientView] = {}
         self._lock = threading.Lock()
@@ -141,16 +145,21 @@ class Lab3D:
         panel = Panel(client, session, lessons=getattr(self, "lessons", None))
         panel.params.on_event = lambda sid=session.id: self._gui_event(sid)
         panel.params.on_applied = lambda sid=session.id: self._gui_applied(sid)
+        closers = []
         for hook in self.panel_hooks:
             try:
-                hook(client, session)
+                closer = hook(client, session)
             except Exception:  # an extra folder must never cost the learner the panel
                 log.exception("panel hook failed for client %s", client.client_id)
+                continue
+            if closer is not None:
+                closers.append(closer)
         with self._lock:
-            self._views[client.client_id] = ClientView(client, session, scene, panel)
+            self._views[client.client_id] = ClientView(client, session, scene, panel,
+                                                       closers=closers)
             if session.id not in self._watched:
                 self._watched[session.id] = session
-                session.listeners.append(self._session_changed)
+                session.subscribe(self._session_changed)  # its own lock: safe under ours
 
     def _gui_event(self, session_id: str) -> None:
         """A learner moved a control of this session (it is about to be applied)."""
@@ -184,16 +193,19 @@ class Lab3D:
                 marks.append(st.t_s)
 
     def _unwatch(self, session: Session) -> None:
-        try:
-            session.listeners.remove(self._session_changed)
-        except ValueError:
-            pass
+        session.unsubscribe(self._session_changed)
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
             view = self._views.pop(client.client_id, None)
-            if view is None:
-                return
+        if view is None:
+            return
+        for close in view.closers:
+            try:
+                close()
+            except Exception:  # the other closers still run
+                log.exception("closing a panel folder failed for client %s", client.client_id)
+        with self._lock:
             sid = view.session.id
             if any(v.session.id == sid for v in self._views.values()):
                 return

@@ -19,11 +19,11 @@ import time
 
 import numpy as np
 import viser
-from viser import _messages
 
 from app.core.params import BikeParams
 from app.runtime.session import SessionState
 from app.runtime.status import Status
+from app.viewer.viser_compat import set_orientation
 
 ALUMINIUM = (196, 200, 206)
 ALUMINIUM_DARK = (150, 156, 164)
@@ -70,33 +70,6 @@ def lean_quat(lean_deg: float) -> tuple[float, float, float, float]:
 
 QUAT_AXIS_X = (math.cos(math.pi / 4), 0.0, math.sin(math.pi / 4), 0.0)  # z axis onto x
 QUAT_AXIS_Y = (math.cos(math.pi / 4), -math.sin(math.pi / 4), 0.0, 0.0)  # z axis onto y
-
-
-def _orientation_queue(handle: viser.SceneNodeHandle):
-    """viser's own queue for a node's messages, or None if its internals changed."""
-    impl = getattr(handle, "_impl", None)
-    queue = getattr(getattr(impl, "api", None), "_queue_scene_message", None)
-    if queue is None or not isinstance(getattr(impl, "wxyz", None), np.ndarray):
-        return None
-    return queue
-
-
-def set_orientation(handle: viser.SceneNodeHandle, wxyz: tuple[float, float, float, float]
-                    ) -> None:
-    """``handle.wxyz = wxyz`` without viser's own change test.
-
-    The scene only poses a node when its angle changed (``BikeScene._moved``), and
-    viser's setter compares the new quaternion with ``numpy.allclose`` first, which costs
-    more than building and queueing the message: this queues the same
-    ``SetOrientationMessage`` the setter would, through the same queue. If viser's
-    internals differ from 1.1's, it falls back to the public setter.
-    """
-    queue = _orientation_queue(handle)
-    if queue is None:
-        handle.wxyz = wxyz
-        return
-    handle._impl.wxyz[:] = wxyz
-    queue(_messages.SetOrientationMessage(handle._impl.name, wxyz))
 
 
 @functools.lru_cache(maxsize=4 * TORQUE_STEPS + 8)

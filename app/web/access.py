@@ -163,13 +163,13 @@ def presented_token(headers: Mapping[str, str]) -> str | None:
 
 
 # ---- a session as one caller sees it ------------------------------------------------------
-# What a view passes through unchecked: reads only. Anything else is an AttributeError, so
-# a new mutating method on the session is refused until a rule here grants it.
+# What a view passes through unchecked: reads, and listening for changes (which changes
+# nothing). Anything else is an AttributeError, so a new mutating method on the session is
+# refused until a rule here grants it.
 READ_MEMBERS = frozenset({
-    "id", "params", "state", "history", "telemetry", "calibration", "listeners", "challenge",
-    "locked", "last_seen", "created_at", "last_push_ns", "paused", "speed", "params_version",
-    "seed", "steps", "capabilities", "status", "rows_since", "rows", "row_count", "kind",
-    "latest", "dt_control", "wait_until",
+    "id", "params", "state", "history", "telemetry", "calibration", "challenge", "locked",
+    "last_seen", "created_at", "last_push_ns", "paused", "speed", "params_version", "steps",
+    "capabilities", "kind", "latest", "dt_control", "wait_until", "subscribe", "unsubscribe",
 })
 
 
@@ -191,8 +191,8 @@ class SessionView:
         raise AttributeError(f"{name!r} is not readable through a caller's view")
 
     @property
-    def operator(self) -> bool:
-        """Whether this caller is the teacher (the robot panel shows its controls then)."""
+    def teacher(self) -> bool:
+        """Whether this caller is the teacher."""
         return self.caller.is_teacher
 
     @property
@@ -200,7 +200,13 @@ class SessionView:
         """The session itself (for the display code that listens to it)."""
         return self._session
 
-    def allowed(self, command: Command) -> bool:
+    def allowed(self, command: Command | str) -> bool:
+        """Whether this caller may run ``command`` on this bike now (a ``Command`` or its
+        value: the viewer, which cannot import this layer, asks by value)."""
+        try:
+            command = Command(command)
+        except ValueError:
+            return False  # not a command anyone is granted
         try:
             self._authorize(command)
         except Refused:

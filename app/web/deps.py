@@ -1,16 +1,17 @@
-"""The routes' dependencies as named ``Annotated`` aliases: who is calling, their bike, the
-lab's parts. Routers import these, never each other.
+"""The routes' dependencies as named ``Annotated`` aliases: who is calling, their bike, a
+bike they watch by its public id, the lab's parts. Routers import these, never each other.
 """
 
 from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Request
+from fastapi import Depends, HTTPException, Query, Request
 from starlette.requests import HTTPConnection
 
 from app.robot.runner import SerialRunner
 from app.runtime.registry import SessionRegistry
+from app.runtime.session import Session
 from app.web.access import (
     Caller,
     Command,
@@ -25,6 +26,7 @@ from app.web.access import (
 from app.web.classroom import Classroom
 from app.web.lifecycle import Lab
 from app.web.seats import SEAT_COOKIE, SeatRefused, well_formed
+from app.web.security import CLOSE_POLICY
 from app.web.settings import Settings
 from app.web.signin import TEACHER_COOKIE
 
@@ -74,6 +76,47 @@ def bike_of(request: Request) -> SessionView:
     return lab.view(registry.main, caller)
 
 
+# ---- a bike watched by its public id (?session=) -----------------------------------------
+CLOSE_NO_SUCH_BIKE = 4404  # a socket's bike is unknown, or was reaped: reload for a new one
+
+
+class NoSuchBike(LookupError):
+    """No bike has that public id (never had, or it was reaped): HTTP 404, socket 4404."""
+
+    status_code = 404
+    close_code = CLOSE_NO_SUCH_BIKE
+
+
+def watched_session(conn: HTTPConnection, session_id: str) -> Session:
+    """The bike ``session_id`` names, if the caller may watch it: the one resolution and
+    READ check behind every ``?session=`` (``/api/state``, ``WS /api/telemetry``,
+    ``WS /lab``). Raises NoSuchBike or Refused; ``close_code`` gives a socket's code."""
+    lab = lab_of(conn)
+    target = lab.registry.get(session_id)  # the real robot is attached there while connected
+    if target is None:
+        raise NoSuchBike("no such bike: it may have been removed when it was left idle; "
+                         "reload the lab")
+    authorize(caller_of(conn), lab.rules.policy(), Command.READ, target.id)
+    return target
+
+
+def close_code(refusal: NoSuchBike | Refused) -> int:
+    """The WebSocket close code for a refused watch: 4404 no such bike, 1008 not allowed."""
+    return CLOSE_NO_SUCH_BIKE if isinstance(refusal, NoSuchBike) else CLOSE_POLICY
+
+
+def watched_of(request: Request, session: Annotated[str | None, Query(
+        max_length=64, description="A bike's public id (as the teacher's table and the "
+        "projector show it)")] = None) -> Session | None:
+    """``?session=``'s bike for an HTTP route (None when none is named): 404 or 403."""
+    if session is None:
+        return None
+    try:
+        return watched_session(request, session)
+    except NoSuchBike as exc:
+        raise HTTPException(404, "no such bike") from exc
+
+
 def require_teacher(request: Request) -> Caller:
     """401 without a credential, 403 with a wrong one."""
     caller = caller_of(request)
@@ -107,6 +150,7 @@ def robot_of(request: Request) -> SerialRunner:
 LabDep = Annotated[Lab, Depends(lab_of)]
 CallerDep = Annotated[Caller, Depends(caller_of)]
 BikeDep = Annotated[SessionView, Depends(bike_of)]
+WatchedDep = Annotated[Session | None, Depends(watched_of)]
 TeacherDep = Annotated[Caller, Depends(require_teacher)]
 RegistryDep = Annotated[SessionRegistry, Depends(registry_of)]
 SettingsDep = Annotated[Settings, Depends(settings_of)]

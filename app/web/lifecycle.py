@@ -20,15 +20,16 @@ import viser
 
 from app.core.lessons import lesson_book
 from app.core.params import LabParams
-from app.robot.runner import SerialRunner
-from app.runtime.loop import RealTimeLoop
+from app.robot.runner import ROBOT_ID, SerialRunner
+from app.runtime.loop import BikeLoop, RealTimeLoop
 from app.runtime.registry import SessionRegistry
+from app.runtime.runner import InProcessRunner
 from app.runtime.session import Session
-from app.runtime.worker import SimHost
+from app.runtime.worker import Worker
 from app.viewer.governor import CpuIdle
 from app.viewer.lab3d import Lab3D
 from app.viewer.panel.robot import add_robot_folder
-from app.web import viser_link
+from app.viewer.viser_compat import close_client, request_path
 from app.web.access import TEACHER, VIEWER, Caller, ClassRules, Role, SessionView
 from app.web.classroom import Classroom
 from app.web.seats import Seats
@@ -38,7 +39,7 @@ from app.web.signin import SignInLimiter, TeacherSessions
 
 log = logging.getLogger(__name__)
 COOKIE_MAX_AGE_S = 12 * 3600  # a seat's cookie, renewed on each use; the bike's life is idle_timeout_s
-ROLE_PATHS = {"op": TEACHER, "ro": VIEWER}
+ROLE_PATHS = {"te": TEACHER, "ro": VIEWER}  # and "st": the student owning the bike
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -55,15 +56,19 @@ class Lab:
     def __init__(self, params: LabParams | None = None, settings: Settings | None = None) -> None:
         self.settings = settings or Settings()
         st = self.settings
-        # The bikes step in a process of their own (a GIL of their own), or in this one.
-        self.simhost = SimHost() if st.bikes_in_own_process else None
-        factory = self.simhost.session if self.simhost is not None else Session
+        # The bikes step in the worker process (a GIL of their own), or in this one. The
+        # registry builds each bike's runner there or here, then the Session over it.
+        self.worker = Worker() if st.bikes_in_own_process else None
+        runners = self.worker.runner if self.worker is not None else InProcessRunner
         # The registry counts the shared bike too; max_sessions counts students' bikes.
         self.registry = SessionRegistry(params, mode=st.mode, cap=st.max_sessions + 1,
-                                        idle_s=st.idle_timeout_s, session_factory=factory)
-        self.loop = self.simhost or RealTimeLoop(self.registry.all)
-        # A real robot on a serial port, if any.
+                                        idle_s=st.idle_timeout_s, runner_factory=runners)
+        # The loop stepping the bikes: the worker's, over there, or one in this process.
+        self.loop: BikeLoop = (self.worker if self.worker is not None
+                               else RealTimeLoop(self.registry.all))
+        # A real robot on a serial port, if any: its runner, then the Session over it.
         self.robot = SerialRunner(self.registry, robot_hosts=st.robot_host_names)
+        self.robot_session = Session(self.robot, session_id=ROBOT_ID)
         self.rules = ClassRules(locked=lambda: self.registry.locked)
         self.seats = Seats(self.registry, max_bikes=st.max_sessions,
                            max_per_address=st.max_bikes_per_client)
@@ -97,8 +102,8 @@ class Lab:
                                        verbose=False)
         self.viser_port = self.viser.get_port()
         self.lab3d = Lab3D(self.viser, self.view_for_viser_client, panel_hooks=[
-            lambda client, session: add_robot_folder(client, session, self.robot)])
-        self.lab3d.loop_stats = self.loop.stats
+            lambda client, session: add_robot_folder(client, session, self.robot)],
+            loop_stats=self.loop.stats)
         self.lab3d.lessons = lesson_book(self)  # the panel's Lessons tab; files checked now
         self.lab3d.start()
         self.loop.start()
@@ -148,7 +153,7 @@ class Lab:
         """
         if self.lab3d is None:
             return
-        self.lab3d.govern(new_overruns, busy_fraction, shared_lock=self.simhost is None,
+        self.lab3d.govern(new_overruns, busy_fraction, shared_lock=self.worker is None,
                           cpu_idle=cpu_idle)
 
     # ---- views --------------------------------------------------------------------------
@@ -165,7 +170,7 @@ class Lab:
         A connection that did not come through the relay (straight to viser's loopback
         port) is closed with 1008 and, meanwhile, shown the shared bike read-only.
         """
-        path = viser_link.request_path(self.viser, client.client_id) or ""
+        path = request_path(self.viser, client.client_id) or ""
         parts = path.split("?")[0].strip("/").split("/")
         if len(parts) == 4 and secrets.compare_digest(parts[0], self.relay_key) and parts[1] == "s":
             session = self.registry.get(parts[2])  # the real robot is attached there too
@@ -174,8 +179,8 @@ class Lab:
                 caller = ROLE_PATHS.get(role) or (
                     Caller(Role.STUDENT, owns=session.id) if role == "st" else VIEWER)
                 return self.view(session, caller)
-        viser_link.close_client(self.viser, client.client_id, CLOSE_POLICY,
-                                "open the lab through the web server")
+        close_client(self.viser, client.client_id, CLOSE_POLICY,
+                     "open the lab through the web server")
         return self.view(self.registry.main, VIEWER)
 
     # ---- telemetry sockets of bikes that are gone ----------------------------------------

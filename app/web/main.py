@@ -54,6 +54,7 @@ def create_app(the_lab: Lab) -> FastAPI:
         redoc_url=None,
     )
     app.state.lab = the_lab
+    app.state.telemetry_snapshots = telemetry.Snapshots()  # the sockets' shared JSON, per app
     for module in ROUTERS:
         app.include_router(module.router)
     errors.install(app)

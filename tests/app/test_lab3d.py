@@ -14,6 +14,7 @@ from viser_client import Probe
 
 from app.core.analysis import min_kp
 from app.runtime.loop import RealTimeLoop
+from app.runtime.runner import InProcessRunner
 from app.runtime.session import Session
 from app.viewer.lab3d import Lab3D
 
@@ -46,7 +47,7 @@ class Rig:
 
 @pytest.fixture
 def rig() -> Iterator[Rig]:
-    r = Rig([Session(seed=1, lean_deg=1.0)])
+    r = Rig([Session(InProcessRunner(seed=1, lean_deg=1.0))])
     yield r
     r.stop()
 
@@ -161,7 +162,8 @@ def test_a_fallen_bike_turns_red(rig: Rig):
 
 
 def test_each_client_shows_its_own_session():
-    rig = Rig([Session(seed=1, lean_deg=0.0), Session(seed=2, lean_deg=0.0)])
+    rig = Rig([Session(InProcessRunner(seed=1, lean_deg=0.0)),
+               Session(InProcessRunner(seed=2, lean_deg=0.0))])
     a = Probe(rig.port)
     try:
         a.wait_for(lambda _: a.lean_deg() is not None)
@@ -245,11 +247,13 @@ def test_the_beginners_controls_have_their_hints_written_out(rig: Rig):
 
 
 def test_loop_statistics_are_in_the_teachers_panel_only():
-    from app.web.access import Caller, Policy, Role, SessionView
+    from app.web.access import TEACHER, Caller, Policy, Role, SessionView
 
-    session = Session(seed=1)
-    views = iter([session, SessionView(session, Caller(Role.STUDENT, owns=session.id),
-                                       lambda: Policy())])
+    session = Session(InProcessRunner(seed=1))
+    # The teacher's view, a student's, and a bare session (not a caller's view: no rights).
+    views = iter([SessionView(session, TEACHER, lambda: Policy()),
+                  SessionView(session, Caller(Role.STUDENT, owns=session.id), lambda: Policy()),
+                  session])
     rig = Rig([session])
     rig.lab.session_for_client = lambda client: next(views)
     rig.lab.loop_stats = rig.loop.stats
@@ -266,6 +270,14 @@ def test_loop_statistics_are_in_the_teachers_panel_only():
                            for m in student.markdown_contents())
         finally:
             student.close()
+        bare = Probe(rig.port)  # not a caller's view: the panel fails closed
+        try:
+            bare.wait_for(lambda _: _try(lambda: bare.gui("Download my CSV",
+                                                          "GuiButtonMessage")), timeout=20)
+            time.sleep(2.0)
+            assert not any("Loop statistics" in m for m in bare.markdown_contents())
+        finally:
+            bare.close()
     finally:
         teacher.close()
         rig.stop()
@@ -275,7 +287,7 @@ def test_a_crooked_imu_explains_the_standing_wheel_speed():
     from app.core.params import LabParams, apply_patch
 
     params = apply_patch(LabParams(), {"bike": {"imu_offset_deg": 1.0}})
-    session = Session(params, seed=1)
+    session = Session(InProcessRunner(params, seed=1))
     rig = Rig([session])
     probe = Probe(rig.port)
     try:

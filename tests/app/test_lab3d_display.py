@@ -10,6 +10,7 @@ import viser
 from viser_client import Probe
 
 from app.runtime.loop import RealTimeLoop
+from app.runtime.runner import InProcessRunner
 from app.runtime.session import Session
 from app.viewer import governor
 from app.viewer.governor import CpuIdle, next_rate
@@ -101,7 +102,7 @@ class SlowRig:
     """One bike, its loop, viser and a Lab3D passing over the views at ``rate_hz``."""
 
     def __init__(self, rate_hz: float) -> None:
-        self.session = Session(seed=1, lean_deg=1.0)
+        self.session = Session(InProcessRunner(seed=1, lean_deg=1.0))
         self.server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
         self.loop = RealTimeLoop(lambda: [self.session])
         self.loop.start()
@@ -162,28 +163,6 @@ def test_each_pass_sends_each_view_one_frame():
     finally:
         probe.close()
         slow_rig.stop()
-
-
-def test_orientation_goes_through_viser_s_own_queue_with_this_viser():
-    from app.viewer.scene import _orientation_queue, lean_quat, set_orientation
-
-    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
-    try:
-        node = server.scene.add_frame("/probe", show_axes=False)
-        # The fast path is taken (a viser whose internals moved would fall back, and
-        # this test says so).
-        assert _orientation_queue(node) is not None
-        probe = Probe(server.get_port())
-        try:
-            probe.wait_for(lambda _: "/probe" in probe.node_names())
-            set_orientation(node, lean_quat(3.0))
-            assert node.wxyz == pytest.approx(lean_quat(3.0))
-            probe.wait_for(lambda _: (lean := probe.lean_deg("/probe")) is not None
-                           and abs(lean - 3.0) < 1e-6, timeout=3.0)
-        finally:
-            probe.close()
-    finally:
-        server.stop()
 
 
 def test_a_change_of_torque_shows_another_prebuilt_arc_and_sends_no_points():

@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 
 from app.core.params import LabParams, ParamError, apply_patch, fields, unflatten
 from app.core.simbike import SimBike, run
+from app.runtime.runner import InProcessRunner
 from app.runtime.session import Session
 
 SPECIAL = {"physics.rate_hz", "controller.rate_hz", "safety.rearm_deg", "safety.tilt_cutoff_deg"}
@@ -58,7 +59,7 @@ def test_any_accepted_parameter_set_simulates_without_nan(params, lean, push):
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(params=parameter_sets())
 def test_a_live_session_takes_any_accepted_set_mid_run(params):
-    session = Session(seed=0)
+    session = Session(InProcessRunner(seed=0))
     for _ in range(20):
         session.tick(0.005)
     session.replace_params(params)

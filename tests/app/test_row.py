@@ -13,6 +13,7 @@ import pytest
 from app.cli import main as cli_main
 from app.core.params import LabParams
 from app.core.row import FIELDS, INDEX, NAN, WIDTH, Row, csv_line, to_csv
+from app.runtime.runner import InProcessRunner
 from app.runtime.session import Session
 
 
@@ -41,7 +42,7 @@ def test_simulate_csv_and_the_telemetry_csv_are_the_same_rows(tmp_path, capsys):
                      "--csv", str(path)]) == 0
     capsys.readouterr()
     headless = path.read_text()
-    session = Session(LabParams(), seed=4, lean_deg=2.0)
+    session = Session(InProcessRunner(LabParams(), seed=4, lean_deg=2.0))
     for _ in range(100):  # 100 control periods of 5 ms, one per tick
         session.tick(0.005)
     served = session.telemetry.to_csv(session.history())

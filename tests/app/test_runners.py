@@ -19,10 +19,10 @@ from app.core.row import FIELDS, INDEX, WIDTH, Row
 from app.robot.fakebot import FakeBot
 from app.robot.runner import SerialRunner
 from app.runtime.loop import RealTimeLoop
-from app.runtime.runner import Runner
+from app.runtime.runner import InProcessRunner, Runner
 from app.runtime.session import Session, Unsupported
 from app.runtime.status import Status, render
-from app.runtime.worker import SimHost
+from app.runtime.worker import Worker
 from control.calibration import Calibration
 
 KINDS = ("in_process", "worker", "serial")
@@ -39,29 +39,31 @@ class Rig:
 
 
 @pytest.fixture(scope="module")
-def host():
-    h = SimHost()
-    h.start()
-    yield h
-    h.stop()
+def worker():
+    w = Worker()
+    w.start()
+    yield w
+    w.stop()
 
 
 @pytest.fixture(params=KINDS)
-def rig(request, host):
+def rig(request, worker):
     kind = request.param
+    # Each the same way round: the runner first, then the Session over it.
     if kind == "in_process":
-        s = Session(LabParams(), seed=5, lean_deg=1.0)
+        s = Session(InProcessRunner(LabParams(), seed=5, lean_deg=1.0))
         loop = RealTimeLoop(lambda: [s])
         loop.start()
         yield Rig(kind, s)
         loop.stop()
     elif kind == "worker":
-        s = host.session(LabParams(), seed=5, lean_deg=1.0)
+        s = Session(worker.runner(LabParams(), seed=5, lean_deg=1.0))
         yield Rig(kind, s)
         s.close()
     else:
         with FakeBot(transport="pty", boot_s=0.1) as bot:
             robot = SerialRunner(base_params=LabParams())
+            Session(robot, session_id="robot")
             robot.connect(bot.url)
             try:
                 yield Rig(kind, robot.session, (bot, robot))
@@ -115,10 +117,25 @@ def test_the_state_is_the_newest_row_and_its_status_words_are_rendered_from_the_
     assert st.session_id == s.id and st.params_version == s.params_version
 
 
+def test_the_session_reads_pacing_and_parameters_from_its_runner(rig):
+    s = rig.session
+    assert s.runner.params == s.params  # it started from what the runner runs with
+    assert (s.paused, s.speed) == (s.runner.paused, s.runner.speed) == (False, 1.0)
+    if actions.Speed in s.runner.capabilities:
+        s.set_speed(0.5)
+        assert s.runner.speed == s.speed == 0.5 and s.state().speed == 0.5
+        s.set_speed(1.0)
+    heard = []
+    s.subscribe(heard.append)
+    s.unsubscribe(heard.append)
+    s.update_params({"controller": {"kp_nm_rad": 2.9}})
+    assert not heard  # unsubscribed: not told
+
+
 def test_a_parameter_change_lands_and_a_bad_one_changes_nothing(rig):
     s = rig.session
     heard = []
-    s.listeners.append(heard.append)
+    s.subscribe(heard.append)
     before, version = s.params, s.params_version
     with pytest.raises(ParamError):
         s.update_params({"controller": {"kp_nm_rad": float("nan")}})
@@ -175,6 +192,7 @@ def test_status_follows_what_happens_to_the_bike(rig):
     else:
         s.pause()
         assert s.state().paused and "paused" in s.state().flags
+        assert s.runner.paused  # one copy: the Session reads the runner's
         t0 = s.state().t_s
         s.single_step(7)
         assert s.wait_until(t0 + 7 * s.dt_control, timeout_s=2.0)
@@ -200,7 +218,7 @@ def test_a_push_reaches_the_rows_and_the_listeners(rig):
         return
     assert advancing(s, 0.2)
     heard = []
-    s.listeners.append(lambda x: heard.append(x.state().push_force_n))
+    s.subscribe(lambda x: heard.append(x.state().push_force_n))
     s.push(0.03)
     assert wait_for(lambda: heard, timeout_s=2.0) and heard[0] > 0
     assert wait_for(lambda: s.history(0.5)[:, INDEX["push_force_n"]].max()

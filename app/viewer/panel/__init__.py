@@ -8,7 +8,7 @@ every tab, so they stay in view while parameters change), then the tabs:
 - All parameters: every other schema field, by folder;
 - Experiments (``experiments``): the IMU calibration and the motor's step response;
 - My files (``files``): my CSV, my preset file, reset to defaults; the H-bridge table;
-- Teacher (the teacher's view only): the loop's statistics.
+- Teacher (only for a caller the access rules let teach): the loop's statistics.
 
 ``robot`` adds the serial robot's folder when the server has a robot configured.
 ``Panel.refresh`` is called by the display thread with a fresh ``SessionState``.
@@ -30,12 +30,15 @@ from app.viewer.panel.plots import LivePlots
 from app.viewer.panel.run import Readouts, RunControls
 from app.viewer.stability import StabilityPanel
 
-__all__ = ["Panel"]
+__all__ = ["Panel", "may"]
 
 
-def is_teacher(session) -> bool:
-    """Whether this panel's caller is the teacher (a caller's view says; a bare session is)."""
-    return bool(getattr(session, "operator", True))
+def may(session, command: str) -> bool:
+    """Whether the caller behind ``session`` may run ``command`` (a value of the web
+    layer's ``Command``: "teach", "robot", ...), asked of its view, the same rules the web
+    layer applies. Anything that is not a caller's view (a bare session) may nothing."""
+    allowed = getattr(session, "allowed", None)
+    return bool(allowed(command)) if callable(allowed) else False
 
 
 class Panel:
@@ -44,7 +47,7 @@ class Panel:
     def __init__(self, client: viser.ClientHandle, session: Session, lessons=None) -> None:
         self.client = client
         self.session = session
-        self.teacher = is_teacher(session)
+        self.teacher = may(session, "teach")
         gui = client.gui
         self.readouts = Readouts(client)
         self.params = ParameterControls(client, session, self.readouts.show_error)

@@ -31,7 +31,7 @@ class _Bike:
         self.view = view
         self.id = view.id
         caller = getattr(view, "caller", None)
-        self.operator = bool(getattr(view, "operator", False))
+        self.operator = bool(getattr(view, "teacher", False))
         self.owns = self.operator or (caller is not None and getattr(caller, "owns", None) == view.id)
 
     @property

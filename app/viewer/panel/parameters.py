@@ -1,6 +1,6 @@
 """Parameter controls: one slider, number box, dropdown or checkbox per schema field.
 
-Every parameter in ``app.core.params.fields()`` becomes a control with its label, bounds,
+Every parameter in ``app.core.params.field_index()`` becomes a control with its label, bounds,
 step and unit from the schema and its one-line description as the hint. A change goes to
 ``Session.update_params`` at once, so it lands within one control period. A value the
 session refuses leaves a message and the control snaps back to the value in force. When
@@ -28,11 +28,19 @@ from typing import Any
 
 import numpy as np
 import viser
-from viser._messages import GuiSliderMark  # the wire form of a slider's mark (viser's own)
 
 from app.core.analysis import min_kp
-from app.core.params import FieldInfo, LabParams, ParamError, fields, flatten, unflatten
+from app.core.params import (
+    FieldInfo,
+    LabParams,
+    ParamError,
+    field_index,
+    field_info,
+    flatten,
+    unflatten,
+)
 from app.core.simbike import lqr_design
+from app.viewer.viser_compat import set_slider_marks
 
 TOUCH_GRACE_S = 0.5  # a control touched this recently is mid-update: don't yank it
 # The controller's folders sit on the Lab tab; every other group is a folder of the
@@ -83,7 +91,7 @@ def kp_bound(params: LabParams) -> tuple[float, str, str]:
 
 
 def params_hi(name: str) -> float:
-    return {f.name: f for f in fields()}[name].hi
+    return field_info(name).hi
 
 
 def kp_marks(params: LabParams, hi: float) -> tuple:
@@ -127,7 +135,7 @@ class ParameterControls:
         self.gui = client.gui
         self.session = session
         self.show_error = show_error
-        self.infos = {f.name: f for f in fields()}
+        self.infos = field_index()
         self.inputs: dict[str, Any] = {}
         self.hints: dict[str, Any] = {}  # hint lines written under controls
         self.lock = threading.Lock()
@@ -296,7 +304,7 @@ class ParameterControls:
         marks = kp_marks(params, info.hi)
         if getattr(self, "_kp_marks_shown", None) != marks:
             self._kp_marks_shown = marks
-            handle._marks = tuple(GuiSliderMark(value=float(v), label=t) for v, t in marks)
+            set_slider_marks(handle, marks)
         hint = hint_for(info) + (" " + note.replace("**", "") if note else "")
         if handle.hint != hint:
             handle.hint = hint

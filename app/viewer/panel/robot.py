@@ -1,9 +1,12 @@
 """The "Robot (serial)" folder of each browser's panel: connect a real robot, pick its mode,
 save its gains, export and restore them.
 
-The serial port is a physical machine: only the operator gets the controls (a student's
-panel shows the link's status alone), and every action checks again. The actions are the
-ones ``/api/robot`` calls, on the same ``SerialRunner``.
+The serial port is a physical machine: only a caller the access rules let drive the robot
+(the teacher) gets the controls (a student's panel shows the link's status alone), and
+every action asks again. The actions are the ones ``/api/robot`` calls, on the same
+``SerialRunner``. The folder's status line watches the link while the panel is open;
+``add_robot_folder`` returns the call that stops it, which the 3D lab makes when the
+client goes.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import viser
 from app.robot.client import RobotError
 from app.robot.link import AlreadyConnected, LinkFailed, NotConnected, list_ports
 from app.robot.runner import ROBOT_ID, SerialRunner
+from app.viewer.panel import may
 
 OTHER_PORT = "(type a URL below)"
 MODE_LABELS = {"tune": "tune: the robot's own controller",
@@ -23,25 +27,26 @@ MODE_LABELS = {"tune": "tune: the robot's own controller",
                "stop": "stop: the wheel stops"}
 
 
-def add_robot_folder(client: viser.ClientHandle, session: Any, robot: SerialRunner) -> None:
-    """Add the folder to ``client``'s panel; ``session`` is its SessionView (``.operator``)."""
+def add_robot_folder(client: viser.ClientHandle, session: Any,
+                     robot: SerialRunner) -> Callable[[], None]:
+    """Add the folder to ``client``'s panel; ``session`` is its caller's view, asked whether
+    it may drive the robot. Returns the call that stops the folder watching the link."""
     gui = client.gui
-    operator = bool(getattr(session, "operator", False))
     with gui.add_folder("Robot (serial)", expand_by_default=False):
         status = gui.add_markdown("")
         gui.add_markdown(f"Open [/lab/?session={ROBOT_ID}](/lab/?session={ROBOT_ID}) to see the "
-                         "real robot in the 3D view, plots and panel (operator only).")
+                         "real robot in the 3D view, plots and panel (the teacher only).")
 
         def show_status() -> None:
             loop = robot.loop_text()
             status.content = f"**Link:** {robot.status_text()}" + (f"  \n{loop}" if loop else "")
 
         show_status()
-        robot.watch_status(client, show_status)
-        if not operator:
-            gui.add_markdown("The serial port is the operator's: connecting and writing need "
-                             "the operator token.")
-            return
+        unwatch = robot.watch_status(show_status)
+        if not may(session, "robot"):
+            gui.add_markdown("The serial port is the teacher's: connecting and writing need "
+                             "the teacher's sign-in.")
+            return unwatch
 
         def notify(title: str, message: str, ok: bool) -> None:
             client.add_notification(title, message, color="green" if ok else "red",
@@ -49,8 +54,8 @@ def add_robot_folder(client: viser.ClientHandle, session: Any, robot: SerialRunn
 
         def guarded(title: str, fn: Callable[[], str | None]) -> Callable:
             def run(event: viser.GuiEvent) -> None:
-                if not getattr(session, "operator", False):
-                    notify(title, "only the operator can do this", False)
+                if not may(session, "robot"):
+                    notify(title, "only the teacher can do this", False)
                     return
                 try:
                     message = fn()
@@ -121,3 +126,4 @@ def add_robot_folder(client: viser.ClientHandle, session: Any, robot: SerialRunn
         save.on_click(guarded("Save", do_save))
         export.on_click(guarded("Export", do_export))
         upload.on_upload(guarded("Restore", do_restore))
+    return unwatch

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 from typing import Annotated
 
 from fastapi import APIRouter, Body
@@ -42,13 +41,11 @@ def post_resume(bike: BikeDep) -> Ok:
 @router.post("/api/step", response_model=Ok)
 def post_step(bike: BikeDep, body: Annotated[StepIn | None, Body()] = None) -> Ok:
     periods = (body or StepIn()).periods
-    before = bike.state().t_s
+    before = bike.latest().t_s
     bike.single_step(periods)
-    # The loop runs the requested periods on its next tick; wait for them (bounded).
-    deadline = time.monotonic() + STEP_WAIT_S
-    target = before + periods / bike.params.controller.rate_hz - 1e-9
-    while bike.state().t_s < target and time.monotonic() < deadline:
-        time.sleep(0.002)
+    # The loop runs the requested periods on its next tick: wait for their last row
+    # (bounded; after that the state is whatever has arrived).
+    bike.wait_until(before + periods * bike.dt_control, timeout_s=STEP_WAIT_S)
     return Ok(state=bike.state())
 
 

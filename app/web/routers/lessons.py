@@ -70,7 +70,7 @@ class LessonBike:
         self.view = view
         self.id = view.id
         caller = getattr(view, "caller", None)
-        self.operator = bool(getattr(view, "operator", False))
+        self.operator = bool(getattr(view, "teacher", False))
         self.owns = self.operator or (caller is not None and caller.owns == view.id)
 
     @property
@@ -168,7 +168,7 @@ def run_step(name: str, index: int, bike: BikeDep, lab: LabDep):
     book = _book(lab)
     lesson = _lesson(book, name)
     if 0 <= index < len(lesson.steps) and lesson.steps[index].experiment is not None \
-            and lesson.steps[index].experiment.name == "robot_readback" and not bike.operator:
+            and lesson.steps[index].experiment.name == "robot_readback" and not bike.teacher:
         return problem(403, "the robot is the teacher's: the teacher runs this step at the robot")
     result = _do(book.run, LessonBike(bike), name, index)
     if isinstance(result, Response):

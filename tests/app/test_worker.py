@@ -1,5 +1,5 @@
-"""The bikes in a process of their own: real time, isolation, and a worker that never
-outlives its server. What every runner does alike is in test_runners.py."""
+"""The bikes' worker process: real time, isolation, and a worker that never outlives its
+server. What every runner does alike is in test_runners.py."""
 
 from __future__ import annotations
 
@@ -13,19 +13,20 @@ import httpx
 import pytest
 from conftest import wait_for
 
-from app.runtime.worker import SimHost
+from app.runtime.session import Session
+from app.runtime.worker import Worker
 
 
 @pytest.fixture(scope="module")
-def host():
-    h = SimHost()
-    h.start()
-    yield h
-    h.stop()
+def worker():
+    w = Worker()
+    w.start()
+    yield w
+    w.stop()
 
 
-def test_state_advances_in_real_time(host):
-    s = host.session(seed=11, session_id="rt")
+def test_state_advances_in_real_time(worker):
+    s = Session(worker.runner(seed=11), session_id="rt")
     assert wait_for(lambda: s.state().t_s > 0.2)
     t0, w0 = s.state().t_s, time.monotonic()
     time.sleep(1.0)
@@ -33,12 +34,12 @@ def test_state_advances_in_real_time(host):
     assert 0.9 < factor < 1.1
     st = s.state()
     assert st.session_id == "rt" and st.status.startswith("balancing") and not st.fallen
-    assert host.stats().achieved_hz > 150 and host.stats().ticks > 0
+    assert worker.stats().achieved_hz > 150 and worker.stats().ticks > 0
 
 
-def test_sessions_are_isolated(host):
-    a = host.session(seed=16, session_id="iso-a")
-    b = host.session(seed=17, session_id="iso-b")
+def test_sessions_are_isolated(worker):
+    a = Session(worker.runner(seed=16), session_id="iso-a")
+    b = Session(worker.runner(seed=17), session_id="iso-b")
     assert wait_for(lambda: a.state().t_s > 0.3 and b.state().t_s > 0.3)
     a.pause()
     a.update_params({"controller": {"kp_nm_rad": 3.1}})
@@ -51,12 +52,12 @@ def test_sessions_are_isolated(host):
 
 
 def test_worker_exits_on_stop():
-    h = SimHost()
-    h.session(seed=1)
-    pid = h.pid
-    assert h.running
-    h.stop()
-    assert not h.running and not _alive(pid)
+    w = Worker()
+    Session(w.runner(seed=1))
+    pid = w.pid
+    assert w.running
+    w.stop()
+    assert not w.running and not _alive(pid)
 
 
 def _alive(pid: int) -> bool:
@@ -70,10 +71,11 @@ def _alive(pid: int) -> bool:
 def test_worker_exits_when_the_server_is_killed(tmp_path):
     script = textwrap.dedent("""
         import sys, time
-        from app.runtime.worker import SimHost
-        h = SimHost()
-        h.session(seed=1)
-        print(h.pid, flush=True)
+        from app.runtime.session import Session
+        from app.runtime.worker import Worker
+        w = Worker()
+        Session(w.runner(seed=1))
+        print(w.pid, flush=True)
         time.sleep(60)
     """)
     parent = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
@@ -90,7 +92,8 @@ def test_worker_exits_when_the_server_is_killed(tmp_path):
 
 def test_per_student_server_with_bikes_in_their_own_process(server_factory):
     srv = server_factory(mode="per_student", sim_process=True)
-    assert srv.lab.simhost is not None and srv.lab.simhost.running
+    assert srv.lab.worker is not None and srv.lab.worker.running
+    assert srv.lab.loop is srv.lab.worker  # the loop stepping the bikes is the worker's
     with httpx.Client(base_url=srv.url, timeout=10) as c:
         r = c.get("/lab/")
         assert r.status_code == 200 and "bikelab_seat" in c.cookies  # a seat of its own
@@ -114,10 +117,10 @@ def test_per_student_server_with_bikes_in_their_own_process(server_factory):
         assert c.get("/api/health").json()["sessions"] >= 2
 
 
-def test_a_command_returns_with_the_rows_of_the_tick_that_ran_it(host):
+def test_a_command_returns_with_the_rows_of_the_tick_that_ran_it(worker):
     from app.core.row import FIELDS
 
-    s = host.session(seed=18, session_id="ack")
+    s = Session(worker.runner(seed=18), session_id="ack")
     assert wait_for(lambda: s.state().t_s > 0.3)
     push = FIELDS.index("push_force_n")
     for _ in range(5):
