@@ -1,12 +1,16 @@
 """The brain for N bikes at once: the same laws as control/brain.py, as numpy arrays.
 
-One ``BatchBrain.update`` is one pass of the loop for every bike: calibrated readings in
-(accelerometer y, z in g, gyro x in rad/s, encoder counts), the L298's pins out, as
-arrays of shape (N,). Each bike may have its own gains and limits; every bike of one
-brain runs the same controller kind and estimator kind.
+One ``BatchBrain.update`` is one pass of the loop for every bike: raw counts and dt in
+(accelerometer x, y, z, gyro x, encoder, as sim/batch.py's ``BatchPlant`` reads them),
+the L298's pins out, as arrays of shape (N,). The counts become SI values through
+control/calibration.py, the scalar brain's conversion, with each bike's own calibration
+(``BatchBrainConfig.calibration``, its fields arrays of shape (N,)). Each bike may have
+its own gains, limits and calibration; every bike of one brain runs the same controller
+kind and estimator kind.
 
 | piece            | as in                         | here                                         |
 |------------------|-------------------------------|----------------------------------------------|
+| counts to SI     | control/calibration.py        | the same ``Calibration``, on arrays          |
 | estimator        | control/filters.py            | complementary, gravity, gyro, or ``true``    |
 | wheel speed      | Brain.update                  | encoder difference, low-passed               |
 | tilt cutoff      | control/safety.py             | the same hysteresis, per bike                |
@@ -16,18 +20,22 @@ brain runs the same controller kind and estimator kind.
 | lqr              | StateFeedback                 | τ = k·[θ, θ̇, φ̇]                               |
 | torque to pins   | control/driver.py             | back-EMF compensation, duty limit, rounding  |
 
-``true`` is no estimator: the lean handed in is used as it is (the zero-order hold of
-the true state that a batch study of gains wants).
+``true`` is no estimator but an oracle: ``update``'s ``lean_true`` (the body's true lean,
+which no real brain has) is used as the lean, for studies of the gains alone (``bikelab
+sweep --sensors true``); the gyro and encoder counts still come through the border. It
+is the only input that does not.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
+
+from control.calibration import Calibration
 
 if TYPE_CHECKING:
     from control.brain import BrainConfig
@@ -67,13 +75,16 @@ class BatchBrainConfig:
     resistance_ohm: np.ndarray
     supply_v: np.ndarray
     current_limit_a: np.ndarray
+    # Counts to SI per bike (fields of arrays, ``Calibration.stack``); nominal by default.
+    calibration: Calibration = field(default_factory=Calibration)
 
     @classmethod
     def from_configs(cls, configs: Sequence[BrainConfig], estimator: str | None = None
                      ) -> BatchBrainConfig:
         """One column per setting from each bike's ``BrainConfig`` (all of one kind).
 
-        ``estimator`` overrides the configs' estimator kind (``"true"``: none).
+        ``estimator`` overrides the configs' estimator kind (``"true"``: the oracle).
+        Each config's ``calibration`` is its bike's.
         """
         if not configs:
             raise ValueError("need at least one bike")
@@ -110,6 +121,7 @@ class BatchBrainConfig:
             resistance_ohm=col(lambda c: c.motor.resistance_ohm),
             supply_v=col(lambda c: c.motor.supply_v),
             current_limit_a=col(lambda c: c.motor.current_limit_a),
+            calibration=Calibration.stack([c.calibration for c in configs]),
         )
 
     def __post_init__(self) -> None:
@@ -121,7 +133,7 @@ class BatchBrainConfig:
 
 
 class BatchBrain:
-    """``update(lean_true, accel_y_g, accel_z_g, gyro_rad_s, encoder_count, dt) -> pins``.
+    """``update(accel_counts, gyro_x_counts, encoder_count, dt) -> pins``.
 
     All state is in plain arrays: the lean estimate, the accelerometer's low-pass, the
     D term's filter, the integral, the wheel speed filter, the tilt cutoff.
@@ -154,6 +166,7 @@ class BatchBrain:
         self.acc_alpha = arr(c.accel_lowpass_alpha)
         self.window = arr(c.accel_trust_window_g)
         self.wheel_alpha = arr(c.wheel_speed_alpha)
+        self.calibration = c.calibration
         self.reset()
 
     def reset(self) -> None:
@@ -255,11 +268,21 @@ class BatchBrain:
 
     # -- one pass -----------------------------------------------------------------------
 
-    def update(self, lean_true, acc_y, acc_z, gyro, encoder_count, dt: float, acc_x=0.0
+    def update(self, accel, gyro_x, encoder_count, dt: float, lean_true=None
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Readings in, (in1, in2, pwm) arrays out. ``acc_x`` (g, along the roll axis)
-        enters only the accelerometer's |a| for the trust window, as in the scalar filter."""
+        """Raw counts in (``accel``: the accelerometer's x, y, z; ``gyro_x``; the encoder),
+        (in1, in2, pwm) arrays out, as the scalar ``Brain.update``. The accelerometer's x
+        (along the roll axis) enters only its |a| for the trust window, as in the scalar
+        filter. ``lean_true``: the oracle's lean, for the ``true`` estimator only."""
         c = self.config
+        cal = self.calibration
+        gyro = cal.gyro_x_rad_s(gyro_x)
+        if c.estimator == "true":
+            if lean_true is None:
+                raise ValueError("the true estimator needs lean_true, the body's true lean")
+            acc_x = acc_y = acc_z = None
+        else:
+            acc_x, acc_y, acc_z = cal.accel_g(accel)
         self.lean_rad = self._estimate(lean_true, acc_x, acc_y, acc_z, gyro, dt)
         count = np.asarray(encoder_count, dtype=float)
         raw = (count - self.prev_count) * (2.0 * math.pi / self.cpr) / dt if self.started \
@@ -277,7 +300,7 @@ class BatchBrain:
         self._reset_controller(was_armed & ~self.armed)
 
         lean, wheel = self.lean_rad, self.wheel_speed_rad_s
-        rate = np.asarray(gyro, dtype=float)
+        rate = gyro
         if c.kind == "off":
             in1 = in2 = pwm = np.zeros(self.n)
         elif c.kind == "seed":

@@ -10,6 +10,14 @@ Accelerometer (six positions)
 Gyroscope (held still)
     Average each axis while the board is still: that is the bias. ω = Sensor − Bias, then
     times 8.75 mdps per digit.
+
+One conversion for one bike and for many
+    ``Calibration.accel_g``, ``gyro_rad_s`` and ``gyro_x_rad_s`` are plain arithmetic, so
+    they work on numbers (the scalar brain, control/brain.py) and on numpy arrays alike
+    (the batch brain, control/batch.py): ``Calibration.stack`` puts N bikes' calibrations
+    into one whose fields are arrays of shape (N,), and the readings are then arrays of
+    shape (N,) too. The arithmetic is the same expression in both, so a bike's values are
+    the same to the last bit in either brain.
 """
 
 from __future__ import annotations
@@ -17,6 +25,8 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+
+import numpy as np
 
 from control.hw import ASSUMED_ACCEL_LSB_PER_G, ASSUMED_GYRO_DPS_PER_LSB
 
@@ -44,6 +54,25 @@ class Calibration:
         b = self.gyro_bias
         k = _GYRO_RAD_PER_LSB
         return ((raw[0] - b[0]) * k, (raw[1] - b[1]) * k, (raw[2] - b[2]) * k)
+
+    def gyro_x_rad_s(self, raw_x):
+        """The roll rate alone (rad/s) from the gyro's x counts: ``gyro_rad_s``'s first axis."""
+        return (raw_x - self.gyro_bias[0]) * _GYRO_RAD_PER_LSB
+
+    @classmethod
+    def stack(cls, calibrations: Sequence[Calibration]) -> Calibration:
+        """N bikes' calibrations as one, each axis an array of shape (N,) (for arrays of
+        readings; such a calibration is not compared with ``==``)."""
+        if not calibrations:
+            raise ValueError("need at least one calibration")
+
+        def col(get) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            return tuple(np.array([get(c)[k] for c in calibrations], dtype=float)  # type: ignore[return-value]
+                         for k in range(3))
+
+        sources = {c.source for c in calibrations}
+        return cls(col(lambda c: c.accel_sensitivity), col(lambda c: c.accel_bias),  # type: ignore[arg-type]
+                   col(lambda c: c.gyro_bias), source=sources.pop() if len(sources) == 1 else "mixed")
 
 
 def mean3(samples: Iterable[Sequence[float]]) -> tuple[float, float, float]:

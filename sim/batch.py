@@ -72,8 +72,27 @@ Pushes
 Sensors
     ``BatchImu`` is sim/imu.py's accelerometer and gyro in raw counts for N bikes, and
     ``NormalStream`` its noise: with a generator seeded as the scalar plant's, each
-    reading gets the same numbers ``bikelab simulate`` draws for it. ``latch_times`` is
-    the plant's schedule of readings within the physics steps.
+    reading gets the same numbers ``bikelab simulate`` draws for it.
+
+The plant (``BatchPlant``: sim/plant.py's ``SimPlant`` for N bikes)
+    The same interface shape: ``command(in1, in2, pwm)``, ``advance(steps)``, ``read()``
+    (the registers as raw counts: accelerometer x, y, z, gyro x, encoder, arrays of shape
+    (N,)), ``push``, ``still_gyro_samples(n)`` (the boot's gyro calibration) and the true
+    state for metrics. It takes the same pins and gives the same counts as N scalar plants
+    on one seed (tests/sim/test_batch.py): every sensor latches at t = 0, then after the
+    first physics step at or past each of its due times (due times step by 1/ODR), each
+    reading drawing its noise triple in the scalar plant's order; the encoder counts
+    ⌊φ/2π · counts per rev⌋. The bikes of one plant share one sensor schedule (the same
+    data rates). ``ideal=True``: sensors with no errors, read at the moment of ``read``:
+    the true specific force and roll rate at the chips' nominal scales, unrounded and
+    unsaturated (no bias, no noise, nothing latched), the encoder as above; the brain's
+    nominal calibration turns them back into the true values.
+
+Size
+    Over 400 lines: the body, its bridge, its sensors and the plant that schedules them
+    are one batch twin of sim/bike.py, sim/motor.py, sim/imu.py and sim/plant.py, each
+    piece held against its scalar original by the same tests, and the hot loop reads
+    their private state.
 """
 
 from __future__ import annotations
@@ -89,6 +108,7 @@ from sim.imu import (
     ACCEL_MIN,
     GYRO_MAX,
     GYRO_MIN,
+    ChipCounts,
     chip_counts,
 )
 from sim.params import G_M_S2, BikeParams, MotorParams, PhysicsParams, SensorParams
@@ -98,6 +118,12 @@ PWM_MAX = 255
 # default error bias, (1 − 0.1)^60 in single precision); sim/bike.py keeps the default.
 JOINT_ERROR_BIAS = 0.0017970074436457143
 FALL_TEST_MARGIN_RAD = 0.01
+# A board with no errors (the chips' nominal scales; no bias, no noise): ideal sensors.
+_IDEAL_CHIPS = ChipCounts(accel_gain=(1.0, 1.0, 1.0), accel_bias=(0.0, 0.0, 0.0), accel_noise=0.0,
+                          gyro_gain=(1.0, 1.0, 1.0), gyro_bias=(0.0, 0.0, 0.0), gyro_noise=0.0,
+                          mag_bias=(0.0, 0.0, 0.0), mag_noise=0.0)
+IDEAL_ACCEL_COUNTS_PER_M_S2 = _IDEAL_CHIPS.accel_counts_per_m_s2[1]
+IDEAL_GYRO_COUNTS_PER_RAD_S = _IDEAL_CHIPS.gyro_counts_per_rad_s[0]
 
 
 @dataclass(frozen=True)
@@ -262,41 +288,13 @@ class BatchImu:
         return np.clip(x, GYRO_MIN, GYRO_MAX)
 
 
-def latch_times(physics_rate_hz: float, sensor_odr_hz: Sequence[float], steps_per_period: int,
-                periods: int) -> list[list[tuple[int, list[int]]]]:
-    """When each sensor latches, on sim/plant.py's schedule: every sensor at t = 0, then
-    after the first physics step at or past each of its due times (due times step by
-    1/ODR; time as the plant counts it, the period's start plus the steps into it). Per
-    control period, the (step 1..``steps_per_period``, sensor indices in the order given)
-    of the steps after which some sensor latches."""
-    dt = 1.0 / physics_rate_hz
-    step_periods = [1.0 / f for f in sensor_odr_hz]
-    due = list(step_periods)  # each has latched at t = 0
-    out = []
-    for k in range(periods):
-        t0 = (k * steps_per_period) * dt
-        this = []
-        for j in range(1, steps_per_period + 1):
-            t = t0 + j * dt
-            if t + 1e-12 < min(due):
-                continue
-            now = []
-            for i, period in enumerate(step_periods):
-                if t + 1e-12 >= due[i]:
-                    now.append(i)
-                    due[i] += period
-            this.append((j, now))
-        out.append(this)
-    return out
-
-
 class BatchWorld:
     """N bikes stepped together at the physics rate (see the module docstring)."""
 
     def __init__(self, body: BatchBody, physics: PhysicsParams, lean_deg: np.ndarray | float) -> None:
         self.body = body
         self.dt = 1.0 / physics.rate_hz
-        self.push_spread_steps = physics.push_spread_steps
+        self.push_steps = physics.push_steps
         n = body.n
         lean = np.broadcast_to(np.radians(np.asarray(lean_deg, dtype=float)), (n,)).copy()
         if not np.all(np.isfinite(lean)) or np.any(np.abs(lean) >= math.pi / 2):
@@ -339,7 +337,7 @@ class BatchWorld:
         j = np.broadcast_to(np.asarray(impulse_ns, dtype=float), (self.body.n,))
         if not np.all(np.isfinite(j)):
             raise ValueError("push impulse must be finite")
-        n = self.push_spread_steps
+        n = self.push_steps
         self._push_force = j / (n * self.dt)
         self._push_steps_left = n
 
@@ -444,4 +442,173 @@ class BatchWorld:
         self.lean_rad = th
         self.fallen = standing == 0.0
         self.steps += steps
+
+
+@dataclass(frozen=True, slots=True)
+class BatchSample:
+    """One read of the registers the batch brain reads, for N bikes (arrays of shape (N,)):
+    the hardware interface's input side, as sim/imu.py's ``ImuSample`` for one bike."""
+
+    accel: tuple[np.ndarray, np.ndarray, np.ndarray]  # ADXL345 x, y, z (counts)
+    gyro_x: np.ndarray  # L3G4200D x (counts)
+    encoder_count: np.ndarray  # the quadrature counter (counts)
+
+
+@dataclass(frozen=True, slots=True)
+class BatchState:
+    """The bodies' true state, for metrics and tests (never for the brain)."""
+
+    t_s: float
+    lean_rad: np.ndarray
+    lean_rate_rad_s: np.ndarray
+    wheel_speed_rad_s: np.ndarray
+    wheel_angle_rad: np.ndarray
+    motor_current_a: np.ndarray
+    fallen: np.ndarray
+
+
+class BatchPlant:
+    """N simulated robots behind the hardware interface: sim/plant.py's ``SimPlant`` for
+    many bikes at once (see "The plant" in the module docstring).
+
+    ``command`` the pins, ``advance`` the physics steps, ``read`` the registers as raw
+    counts; ``still_gyro_samples`` for the boot's gyro calibration, ``push`` for a shove,
+    and the true state (``state``, ``lean_rad`` ...) for metrics. ``ideal``: sensors with
+    no errors (see the module docstring); ``rng`` is then not used and may be None.
+    """
+
+    def __init__(self, bikes: Sequence[BikeParams], motors: Sequence[MotorParams],
+                 sensors: Sequence[SensorParams], physics: PhysicsParams,
+                 rng: np.random.Generator | None, lean_deg: np.ndarray | float = 0.0,
+                 ideal: bool = False) -> None:
+        if not (len(bikes) == len(motors) == len(sensors)):
+            raise ValueError("need one MotorParams and one SensorParams per BikeParams")
+        self.world = BatchWorld(BatchBody.from_sections(bikes, motors), physics, lean_deg)
+        self.n = self.world.body.n
+        self.dt = self.world.dt
+        self.ideal = ideal
+        self.rng = rng
+        self.imu = BatchImu(sensors)
+        self._cpr = np.array([s.encoder.counts_per_rev for s in sensors], dtype=float)
+        zeros = np.zeros(self.n)
+        self._zeros = zeros
+        self._pins = (zeros, zeros, zeros)
+        if ideal:
+            return
+        if rng is None:
+            raise ValueError("a plant with noisy sensors needs a random generator")
+        rates = {(s.accel.odr_hz, s.gyro.odr_hz, s.mag.odr_hz) for s in sensors}
+        if len(rates) != 1:
+            raise ValueError("the bikes of one plant latch their sensors on one schedule: "
+                             "give them the same sensor data rates")
+        self._periods = [1.0 / f for f in rates.pop()]
+        self._stream = NormalStream(rng)
+        self._due = [0.0, 0.0, 0.0]
+        self._latch_due(0.0)  # every sensor latches at t = 0, as the scalar plant's
+
+    # -- the hardware interface ---------------------------------------------------------
+
+    def command(self, in1: np.ndarray, in2: np.ndarray, pwm: np.ndarray) -> None:
+        """Set each bike's L298 pins, held until the next command."""
+        self._pins = (in1, in2, pwm)
+
+    def advance(self, steps: int) -> None:
+        """Run ``steps`` physics steps with the pins held, the sensors latching on their
+        schedule within them (sim/plant.py's: after the first step at or past each due
+        time, due times stepping by 1/ODR from t = 0)."""
+        world = self.world
+        in1, in2, pwm = self._pins
+        if self.ideal:
+            world.advance(steps, in1, in2, pwm)
+            return
+        dt = self.dt
+        t0 = world.steps * dt
+        due = min(self._due)
+        done = 0
+        for j in range(1, steps + 1):
+            t = t0 + j * dt
+            if t + 1e-12 >= due:
+                world.advance(j - done, in1, in2, pwm)
+                done = j
+                due = self._latch_due(t)
+        if done < steps:
+            world.advance(steps - done, in1, in2, pwm)
+
+    def _latch_due(self, t: float) -> float:
+        """Latch every sensor due at ``t`` (accelerometer, gyro, magnetometer: one noise
+        triple each, the magnetometer's unused), as sim/plant.py does; the next due time."""
+        t += 1e-12
+        due, periods, stream = self._due, self._periods, self._stream
+        if t >= due[0]:
+            self.imu.sample_accel(self.world, stream.next3())
+            due[0] += periods[0]
+        if t >= due[1]:
+            self.imu.sample_gyro(self.world.lean_rate_rad_s, stream.next3())
+            due[1] += periods[1]
+        if t >= due[2]:
+            stream.next3()
+            due[2] += periods[2]
+        return min(due)
+
+    def read(self) -> BatchSample:
+        """The registers as each Arduino would read them now. Ideal sensors read the
+        motion now, in counts at the chips' nominal scale, unrounded."""
+        w = self.world
+        count = np.floor(w.wheel_angle_rad / (2.0 * math.pi) * self._cpr)
+        if not self.ideal:
+            imu = self.imu
+            return BatchSample(imu.accel, imu.gyro_x, count)
+        _, fy, fz = w.specific_force_m_s2()
+        k = IDEAL_ACCEL_COUNTS_PER_M_S2
+        return BatchSample((self._zeros, fy * k, fz * k),
+                           w.lean_rate_rad_s * IDEAL_GYRO_COUNTS_PER_RAD_S, count)
+
+    def still_gyro_samples(self, count: int) -> np.ndarray:
+        """Gyro x readings with every bike held still by hand, shape (count, N) (the boot
+        calibration's input). Time does not advance; the gyro's register is left holding
+        the last of them, as sim/plant.py's is."""
+        if self.ideal:
+            return np.zeros((count, self.n))
+        readings = self.imu.still_gyro_x(self._stream.take(count))
+        if count > 0:
+            self.imu.gyro_x = readings[-1]
+        return readings
+
+    def push(self, impulse_ns: np.ndarray | float) -> None:
+        """A shove of ``impulse_ns`` N·s (one per bike, or one for all), positive to the
+        left, at each bike's axle height."""
+        self.world.push(impulse_ns)
+
+    # -- the true state -----------------------------------------------------------------
+
+    @property
+    def t_s(self) -> float:
+        return self.world.steps * self.dt
+
+    @property
+    def lean_rad(self) -> np.ndarray:
+        return self.world.lean_rad
+
+    @property
+    def wheel_speed_rad_s(self) -> np.ndarray:
+        return self.world.wheel_speed_rad_s
+
+    @property
+    def fallen(self) -> np.ndarray:
+        return self.world.fallen
+
+    @property
+    def pushing(self) -> bool:
+        return self.world.pushing
+
+    @property
+    def no_load_speed_rad_s(self) -> np.ndarray:
+        """Each motor's no-load speed (rad/s), for the wheel's share of it."""
+        return self.world.body.no_load_speed_rad_s
+
+    def state(self) -> BatchState:
+        """The true state, for metrics and tests."""
+        w = self.world
+        return BatchState(self.t_s, w.lean_rad, w.lean_rate_rad_s, w.wheel_speed_rad_s,
+                          w.wheel_angle_rad, w.motor_current_a, w.fallen)
 

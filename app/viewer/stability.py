@@ -34,7 +34,7 @@ AXES = {
     "Kp × Kd": ("controller.kp_nm_rad=0:6:{n}", "controller.kd_nm_s_rad=0:0.6:{n}"),
     "Kp × Kw": ("controller.kp_nm_rad=0:6:{n}", "controller.kw_nm_s_rad=-0.004:0.012:{n}"),
 }
-MAP_METRICS = ("survived", "settle_time_s", "max_push_ns", "peak_lean_deg", "peak_wheel_fraction",
+MAP_METRICS = ("survived", "settle_time_s", "max_push_ns", "max_abs_lean_deg", "peak_wheel_fraction",
                "rms_lean_deg")
 MARK_EVERY_S = 0.1  # the cross follows the sliders at most this often
 BLANK = np.full((60, 560, 3), 245, dtype=np.uint8)
@@ -74,7 +74,7 @@ class StabilityPanel:
             self.metric = gui.add_dropdown(
                 "Metric", MAP_METRICS, initial_value="survived",
                 hint="survived: stands at the end; settle_time_s: back within 1° after the "
-                "push; max_push_ns: largest push it survives (slower); peak_lean_deg; "
+                "push; max_push_ns: largest push it survives (slower); max_abs_lean_deg; "
                 "peak_wheel_fraction: top wheel speed over no-load; rms_lean_deg.")
             self.compute = gui.add_button("Compute map", icon=viser.Icon.PLAYER_PLAY)
             self.status = gui.add_markdown("No map yet: press Compute map.")

@@ -12,24 +12,26 @@ import numpy as np
 import pytest
 
 from app.core.analysis import closed_loop_poles, min_kp, root_locus
+from app.core.metrics import METRICS, SIMULATE_METRICS, SWEEP_UNITS
 from app.core.params import LabParams, with_assignments
-from app.core.simbike import SimBike, run
+from app.core.simbike import SimBike, Summary, run
 from app.core.sweep import (
     Axis,
     SweepError,
-    boot,
+    batch_plant,
+    boot_calibrations,
     grid_params,
     max_push,
     run_batch,
     sweep,
 )
-from sim.batch import BatchImu
+from control.calibration import Calibration
 
 PUSH = [(1.0, 0.03)]
 
 
 def scalar(p: LabParams, seed: int = 0, duration_s: float = 5.0, pushes=PUSH):
-    s = run(SimBike(p, seed, 3.0), duration_s, pushes)
+    s = run(SimBike.from_params(p, seed, 3.0), duration_s, pushes)
     return (not s.fell), (s.fall_time_s if s.fell else math.nan)
 
 
@@ -60,13 +62,13 @@ def test_noisy_batch_bike_is_the_scalar_run_on_the_same_seed():
     reaches 1e-7° in about 2 s.)"""
     p = LabParams()
     pushes = [(0.5, 0.06)]
-    s = run(SimBike(p, 7, 2.0), 2.0, pushes)
+    s = run(SimBike.from_params(p, 7, 2.0), 2.0, pushes)
     m = run_batch([p], 2.0, 2.0, pushes, sensors="noisy", seed=7)
     assert not s.fell and m["survived"][0] == 1.0
-    assert m["peak_lean_deg"][0] == pytest.approx(s.max_abs_lean_deg, rel=1e-9)
+    assert m["max_abs_lean_deg"][0] == pytest.approx(s.max_abs_lean_deg, rel=1e-9)
     assert m["final_lean_deg"][0] == pytest.approx(s.final_lean_deg, abs=1e-5)
     assert m["rms_lean_deg"][0] == pytest.approx(s.rms_lean_deg, rel=1e-7)
-    assert m["peak_wheel_speed_rad_s"][0] == pytest.approx(s.peak_abs_wheel_speed_rad_s, rel=1e-7)
+    assert m["peak_abs_wheel_speed_rad_s"][0] == pytest.approx(s.peak_abs_wheel_speed_rad_s, rel=1e-7)
     assert m["settle_time_s"][0] == pytest.approx(s.settle_time_s, abs=1e-9)
     # Another seed is another run.
     other = run_batch([p], 2.0, 2.0, pushes, sensors="noisy", seed=8)
@@ -82,8 +84,8 @@ def test_noisy_bikes_with_their_own_sensors_are_their_own_scalar_runs():
           with_assignments(LabParams(), ["bike.imu_offset_deg=2", "bike.ballast_mass_kg=0.3"])]
     m = run_batch(ps, 1.5, 3.0, [], sensors="noisy", seed=2)
     for i, p in enumerate(ps):
-        s = run(SimBike(p, 2, 3.0), 1.5)
-        assert m["peak_lean_deg"][i] == pytest.approx(s.max_abs_lean_deg, rel=1e-9), i
+        s = run(SimBike.from_params(p, 2, 3.0), 1.5)
+        assert m["max_abs_lean_deg"][i] == pytest.approx(s.max_abs_lean_deg, rel=1e-9), i
         assert m["rms_lean_deg"][i] == pytest.approx(s.rms_lean_deg, rel=1e-7), i
         assert m["final_lean_deg"][i] == pytest.approx(s.final_lean_deg, rel=1e-6, abs=1e-7), i
 
@@ -92,19 +94,27 @@ def test_noisy_bikes_with_their_own_sensors_are_their_own_scalar_runs():
     [], ["estimator.accel_calibration=nominal"], ["estimator.gyro_calibration_s=10"],
     ["estimator.gyro_calibration_s=0"]])
 def test_batch_boot_is_simbikes(assignments):
-    """The batch's boot draws as ``SimBike``'s: the same calibration, then the same noise."""
+    """The batch's boot draws as ``SimBike``'s: the same calibration, then the same counts
+    (the registers after the boot, and after a period of physics)."""
     p = with_assignments(LabParams(), assignments)
     for seed in (0, 5):
-        bike = SimBike(p, seed, 3.0)
-        start = boot([p], BatchImu([p.sensors]), seed)
-        cal = bike.calibration
-        assert start.gyro_bias_x[0] == cal.gyro_bias[0]
-        assert [v[0] for v in start.accel_sensitivity] == list(cal.accel_sensitivity)
-        assert [v[0] for v in start.accel_bias] == list(cal.accel_bias)
-        bike.plant.imu.sample_gyro(0.0)  # the scalar IMU's next reading...
-        start_gyro = BatchImu([p.sensors])
-        start_gyro.sample_gyro(np.zeros(1), start.stream.next3())  # ...and the batch's
-        assert start_gyro.gyro_x[0] == bike.plant.imu.gyro[0]
+        bike = SimBike.from_params(p, seed, 3.0)
+        plant = batch_plant([p], 3.0, "noisy", seed)
+        cal, want = boot_calibrations(plant, [p])[0], bike.calibration
+        assert cal.accel_sensitivity == want.accel_sensitivity and cal.accel_bias == want.accel_bias
+        assert cal.gyro_bias[0] == want.gyro_bias[0]  # the batch's gyro is its x axis alone
+        for _ in range(2):
+            s, b = bike.plant.read(), plant.read()
+            assert [int(v[0]) for v in b.accel] == list(s.accel)
+            assert int(b.gyro_x[0]) == s.gyro[0] and int(b.encoder_count[0]) == s.encoder_count
+            bike.plant.advance(p.steps_per_control)
+            plant.advance(p.steps_per_control)
+
+
+def test_ideal_sensors_boot_to_the_nominal_calibration():
+    p = LabParams()
+    plant = batch_plant([p, p], 3.0, "ideal")
+    assert boot_calibrations(plant, [p, p]) == [Calibration(), Calibration()]
 
 
 def test_metrics_are_nan_where_undefined_and_finite_elsewhere():
@@ -114,9 +124,20 @@ def test_metrics_are_nan_where_undefined_and_finite_elsewhere():
     assert math.isnan(m["fall_time_s"][0]) and 0.2 < m["fall_time_s"][1] < 0.5
     assert math.isfinite(m["settle_time_s"][0]) and math.isnan(m["settle_time_s"][1])
     assert m["final_lean_deg"][1] == pytest.approx(LabParams().bike.fall_lean_deg)
-    for name in ("peak_lean_deg", "peak_wheel_speed_rad_s", "peak_wheel_fraction", "rms_lean_deg"):
+    for name in ("max_abs_lean_deg", "peak_abs_wheel_speed_rad_s", "peak_wheel_fraction", "rms_lean_deg"):
         assert np.all(np.isfinite(m[name]))
     assert 0 < m["peak_wheel_fraction"][0] < 1
+
+
+def test_simulate_and_sweep_report_one_set_of_metric_names():
+    """Summary's fields and a batch run's keys are the names of app/core/metrics.py."""
+    summary = run(SimBike.from_params(LabParams(), 0, 3.0), 0.2).as_dict()
+    assert set(summary) == set(SIMULATE_METRICS)
+    assert {f for f in Summary.__dataclass_fields__ if not f.startswith("_")} == set(SIMULATE_METRICS)
+    batch = run_batch([LabParams()], 0.2)
+    assert list(batch.values) == [m for m in SWEEP_UNITS if m != "max_push_ns"]
+    shared = {m.name for m in METRICS if m.simulate and m.sweep}
+    assert {"max_abs_lean_deg", "peak_abs_wheel_speed_rad_s", "rms_lean_deg"} <= shared
 
 
 def test_largest_push_bisection_brackets_the_scalar_runs():

@@ -1,4 +1,5 @@
-"""The batch body (sim/batch.py) against the pymunk body and the scalar motor model."""
+"""The batch body and plant (sim/batch.py) against the pymunk body, the scalar motor model
+and the scalar plant (sim/plant.py)."""
 
 from __future__ import annotations
 
@@ -9,10 +10,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sim.batch import BatchBody, BatchWorld, bridge_torque
+from sim.batch import BatchBody, BatchPlant, BatchWorld, bridge_torque
 from sim.bike import BikeWorld
+from sim.imu import ACCEL_NOMINAL_LSB_PER_G, GYRO_NOMINAL_DPS_PER_LSB
 from sim.motor import MotorModel
-from sim.params import BikeParams, MotorParams, PhysicsParams
+from sim.params import BikeParams, MotorParams, PhysicsParams, SensorParams
+from sim.plant import SimPlant
 from sim.reference import discrete_linear_model
 
 
@@ -93,9 +96,9 @@ def test_push_delivers_the_same_lean_rate_as_pymunk():
     batch.push(0.05)
     zeros = np.zeros(1)
     coast = MotorModel(MotorParams())
-    for _ in range(physics.push_spread_steps + 5):
+    for _ in range(physics.push_steps + 5):
         world.step(coast.net_torque(world.wheel_speed_rad_s))
-    batch.advance(physics.push_spread_steps + 5, zeros, zeros, zeros)
+    batch.advance(physics.push_steps + 5, zeros, zeros, zeros)
     expected = 0.05 * bike.wheel_axle_height_m / bike.pivot_inertia_kgm2  # J·h/J_p
     assert world.lean_rate_rad_s == pytest.approx(expected, rel=0.03)
     assert batch.lean_rate_rad_s[0] == pytest.approx(world.lean_rate_rad_s, rel=1e-11)
@@ -144,3 +147,106 @@ def test_discrete_model_predicts_a_small_motion():
     # rest the wheel's turn is 10/12.5 of the exact one.
     exact_turn = (e @ x0 + f[:, 0] * torque[0])[0]
     assert world.wheel_angle_rad[0] == pytest.approx(0.8 * exact_turn, rel=2e-2)
+
+
+def sensor_sets() -> list[SensorParams]:
+    """The schema's sensors, and some with larger errors and noise."""
+    other = SensorParams().model_copy(update={
+        "accel": SensorParams().accel.model_copy(update={"noise_ug_rthz": 900.0}),
+        "gyro": SensorParams().gyro.model_copy(update={"noise_dps_rthz": 0.05})})
+    return [SensorParams(), other]
+
+
+@pytest.mark.parametrize("which", [0, 1])
+def test_plant_of_one_bike_gives_the_scalar_plants_counts(which):
+    """The same pins into a BatchPlant of one bike and a SimPlant on the same seed: the same
+    registers, count for count, at every control period (the t = 0 latch, the schedule
+    within the physics steps, the held-still readings, a push), as the pins drive the bike
+    back and forth."""
+    bike, motor, physics = BikeParams(), MotorParams(), PhysicsParams()
+    sensors = sensor_sets()[which]
+    scalar = SimPlant(bike, motor, sensors, physics, np.random.default_rng(11), 2.0)
+    batch = BatchPlant([bike], [motor], [sensors], physics, np.random.default_rng(11), 2.0)
+    assert batch.still_gyro_samples(40)[:, 0].tolist() == [g[0] for g in scalar.still_gyro_samples(40)]
+    rng = np.random.default_rng(3)
+    moved = set()
+    for k in range(400):
+        s, b = scalar.read(), batch.read()
+        assert [int(v[0]) for v in b.accel] == list(s.accel), k
+        assert int(b.gyro_x[0]) == s.gyro[0], k
+        assert int(b.encoder_count[0]) == s.encoder_count, k
+        moved.add((s.accel[1], s.encoder_count))
+        if k == 150:
+            scalar.push(0.02)
+            batch.push(0.02)
+        # A lean, rate and wheel law on the true state (so that it stands), dithered.
+        w = scalar.world
+        u = 3100.0 * w.lean_rad + 300.0 * w.lean_rate_rad_s + 4.0 * w.wheel_speed_rad_s
+        u += float(rng.normal(0.0, 20.0))
+        pins = (int(u > 0), int(u <= 0), min(round(abs(u)), 255))
+        scalar.command(*pins)
+        batch.command(*(np.array([float(v)]) for v in pins))
+        scalar.advance(5)
+        batch.advance(5)
+        assert batch.t_s == scalar.t_s
+        # Round-off apart, which the open-loop pendulum grows at ~9.6/s between the steps
+        # of a count (1e-9 rad after a second or two).
+        assert batch.lean_rad[0] == pytest.approx(scalar.world.lean_rad, abs=1e-7)
+    assert len(moved) > 100  # the readings really changed
+    assert not scalar.world.fallen
+
+
+def test_plants_of_many_bikes_are_each_bikes_scalar_plant():
+    """Three bikes with their own bodies and sensor errors in one plant, each on the
+    seed's noise: each reads what its own SimPlant reads."""
+    physics = PhysicsParams()
+    bikes = [BikeParams(), BikeParams(imu_offset_deg=2.0), BikeParams(ballast_mass_kg=0.3)]
+    sensors = [SensorParams(), sensor_sets()[1], SensorParams()]
+    batch = BatchPlant(bikes, [MotorParams()] * 3, sensors, physics, np.random.default_rng(5), 1.0)
+    scalars = [SimPlant(b, MotorParams(), s, physics, np.random.default_rng(5), 1.0)
+               for b, s in zip(bikes, sensors, strict=True)]
+    pins = (np.array([1.0, 0.0, 1.0]), np.array([0.0, 1.0, 1.0]), np.array([40.0, 60.0, 255.0]))
+    batch.command(*pins)
+    for i, s in enumerate(scalars):
+        s.command(int(pins[0][i]), int(pins[1][i]), int(pins[2][i]))
+    for _ in range(40):  # until just before the first of them is down
+        batch.advance(5)
+        b = batch.read()
+        for i, s in enumerate(scalars):
+            s.advance(5)
+            r = s.read()
+            assert [int(v[i]) for v in b.accel] == list(r.accel)
+            assert (int(b.gyro_x[i]), int(b.encoder_count[i])) == (r.gyro[0], r.encoder_count)
+    assert not batch.fallen.any() and len({int(v) for v in batch.read().encoder_count}) == 3
+
+
+def test_ideal_sensors_read_the_true_motion_in_nominal_counts():
+    """No noise, bias, scale error or rounding: the nominal calibration gives back the
+    specific force and the roll rate."""
+    physics = PhysicsParams()
+    bike = BikeParams(imu_offset_deg=1.5)
+    plant = BatchPlant([bike], [MotorParams()], [SensorParams()], physics, None, 4.0, ideal=True)
+    plant.command(np.ones(1), np.zeros(1), np.array([90.0]))
+    plant.advance(7)
+    s = plant.read()
+    _, fy, fz = plant.world.specific_force_g()
+    assert s.accel[0][0] == 0.0
+    assert s.accel[1][0] / ACCEL_NOMINAL_LSB_PER_G == pytest.approx(fy[0], rel=1e-12)
+    assert s.accel[2][0] / ACCEL_NOMINAL_LSB_PER_G == pytest.approx(fz[0], rel=1e-12)
+    rate = math.radians(s.gyro_x[0] * GYRO_NOMINAL_DPS_PER_LSB)
+    assert rate == pytest.approx(plant.state().lean_rate_rad_s[0], rel=1e-12)
+    assert s.accel[1][0] != round(s.accel[1][0])  # unrounded
+    assert plant.still_gyro_samples(3).tolist() == [[0.0]] * 3
+
+
+def test_plant_refuses_what_it_cannot_run():
+    physics = PhysicsParams()
+    gyro = SensorParams().gyro.model_copy(update={"odr_hz": 800.0})
+    fast = SensorParams().model_copy(update={"gyro": gyro})
+    with pytest.raises(ValueError, match="one schedule"):
+        BatchPlant([BikeParams()] * 2, [MotorParams()] * 2, [SensorParams(), fast], physics,
+                   np.random.default_rng(0))
+    with pytest.raises(ValueError, match="random generator"):
+        BatchPlant([BikeParams()], [MotorParams()], [SensorParams()], physics, None)
+    with pytest.raises(ValueError, match="one SensorParams"):
+        BatchPlant([BikeParams()], [MotorParams()], [], physics, np.random.default_rng(0))
