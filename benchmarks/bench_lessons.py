@@ -15,8 +15,8 @@ from __future__ import annotations
 import re
 import time
 
-from app.core.lessons import LessonBook, load_lessons
 from app.core.params import LabParams, apply_patch
+from app.runtime.lessons import LessonBook, load_lessons
 
 WPM = 120.0
 PER_NUMBER_MIN = 1.5

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 
 import viser
 
+from app.runtime.lessons import LessonBook
 from app.runtime.pacer import Pacer
 from app.runtime.session import Session, SessionState
 from app.viewer.governor import next_rate
@@ -68,7 +69,8 @@ class Lab3D:
                  rate_hz: float = SCENE_HZ,
                  panel_hooks: list[Callable[[viser.ClientHandle, Session],
                                             Callable[[], None] | None]] | None = None,
-                 loop_stats: Callable[[], object] | None = None) -> None:
+                 loop_stats: Callable[[], object] | None = None,
+                 lessons: LessonBook | None = None) -> None:
         self.server = server
         self.session_for_client = session_for_client
         # Extra folders added below each client's panel (e.g. the serial robot's); a hook
@@ -79,6 +81,7 @@ class Lab3D:
         self._tick_times: collections.deque[float] = collections.deque(maxlen=300)
         # The real-time loop's statistics, shown in the teacher's panel.
         self.loop_stats = loop_stats
+        self.lessons = lessons  # the lab's lesson book, for each panel's Lessons tab
         self._loop_text = ""
         self._views: dict[int, ClientView] = {}
         self._lock = threading.Lock()
@@ -142,7 +145,7 @@ class Lab3D:
         params = session.params
         with client.atomic():
             scene.update(st, params.bike, params.motor.max_torque_nm)
-        panel = Panel(client, session, lessons=getattr(self, "lessons", None))
+        panel = Panel(client, session, lessons=self.lessons)
         panel.params.on_event = lambda sid=session.id: self._gui_event(sid)
         panel.params.on_applied = lambda sid=session.id: self._gui_applied(sid)
         closers = []

@@ -10,6 +10,7 @@ from fastapi import Depends, HTTPException, Query, Request
 from starlette.requests import HTTPConnection
 
 from app.robot.runner import SerialRunner
+from app.runtime.lessons import LessonBook
 from app.runtime.registry import SessionRegistry
 from app.runtime.session import Session
 from app.web.access import (
@@ -147,6 +148,10 @@ def robot_of(request: Request) -> SerialRunner:
     return lab_of(request).robot
 
 
+def lessons_of(request: Request) -> LessonBook:
+    return lab_of(request).lessons
+
+
 LabDep = Annotated[Lab, Depends(lab_of)]
 CallerDep = Annotated[Caller, Depends(caller_of)]
 BikeDep = Annotated[SessionView, Depends(bike_of)]
@@ -156,3 +161,4 @@ RegistryDep = Annotated[SessionRegistry, Depends(registry_of)]
 SettingsDep = Annotated[Settings, Depends(settings_of)]
 ClassroomDep = Annotated[Classroom, Depends(classroom_of)]
 RobotDep = Annotated[SerialRunner, Depends(robot_of)]
+LessonsDep = Annotated[LessonBook, Depends(lessons_of)]

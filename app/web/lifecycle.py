@@ -18,9 +18,9 @@ import time
 
 import viser
 
-from app.core.lessons import lesson_book
 from app.core.params import LabParams
 from app.robot.runner import ROBOT_ID, SerialRunner
+from app.runtime.lessons import LessonBook
 from app.runtime.loop import BikeLoop, RealTimeLoop
 from app.runtime.registry import SessionRegistry
 from app.runtime.runner import InProcessRunner
@@ -73,6 +73,9 @@ class Lab:
         self.seats = Seats(self.registry, max_bikes=st.max_sessions,
                            max_per_address=st.max_bikes_per_client)
         self.classroom = Classroom(self.registry, self.seats)
+        # The lessons (every file checked now) and each student's progress through them,
+        # one book for the routes and the 3D lab's panel alike.
+        self.lessons = LessonBook(robot=self.robot, base=self.registry.base_params)
         self.teacher_sessions = TeacherSessions(st.teacher_session_s)
         self.sign_in_limiter = SignInLimiter()
         self.hosts = HostRules(st.host, st.extra_hosts)
@@ -103,8 +106,7 @@ class Lab:
         self.viser_port = self.viser.get_port()
         self.lab3d = Lab3D(self.viser, self.view_for_viser_client, panel_hooks=[
             lambda client, session: add_robot_folder(client, session, self.robot)],
-            loop_stats=self.loop.stats)
-        self.lab3d.lessons = lesson_book(self)  # the panel's Lessons tab; files checked now
+            loop_stats=self.loop.stats, lessons=self.lessons)
         self.lab3d.start()
         self.loop.start()
         self._reaper_stop.clear()

@@ -1,8 +1,10 @@
-"""The lesson files, their model and loader, and the check engine (no server).
+"""The lesson files, their model and loader, the check engine and the bench experiments
+(no server).
 
 Every shipped lesson must load; a broken file must be refused with its file name and
 the field at fault; the expressions a check may use are a small arithmetic language and
-nothing else; the engine's messages say what is off in numbers.
+nothing else; the engine's messages say what is off in numbers. The bench experiments'
+numbers are held against the physics they show (spin-down, gyro bias, the seed law).
 """
 
 from __future__ import annotations
@@ -12,21 +14,20 @@ from pathlib import Path
 
 import pytest
 
-from app.core.lesson_runs import EXPERIMENTS
 from app.core.lessons import (
-    LESSONS_DIR,
+    EXPERIMENTS,
     Check,
     Expr,
-    LessonBook,
     LessonError,
     StepRefused,
     evaluate_check,
-    load_lessons,
     namespace,
-    parse_lesson,
+    parse_lesson_text,
     render,
+    run_experiment,
 )
 from app.core.params import LabParams, apply_patch
+from app.runtime.lessons import LESSONS_DIR, LessonBook, load_lessons, parse_lesson
 
 GOOD = """---
 number: 1
@@ -178,3 +179,51 @@ def test_namespace_has_params_and_derived():
     assert ns["params.controller.kp_nm_rad"] == LabParams().controller.kp_nm_rad
     assert ns["derived.min_kp_nm_rad"] == pytest.approx(LabParams().derived()["min_kp_nm_rad"])
     assert ns["input.a"] == 1 and ns["run.b"] == 2
+
+
+def test_a_lessons_text_parses_without_a_file_and_as_its_file_does(tmp_path):
+    from_text = parse_lesson_text(GOOD, "01-test.md")
+    assert from_text == parse_lesson(write(tmp_path, GOOD))
+    with pytest.raises(LessonError, match=r"^02-x.md: no front-matter"):
+        parse_lesson_text("no front matter", "02-x.md")
+
+
+def test_coast_and_brake_times_are_the_spin_down_decays():
+    p = LabParams()
+    v = run_experiment("coast_brake", p, {}).values
+    m, inertia = p.motor, p.bike.wheel_spin_inertia_kgm2
+    coast = inertia / m.viscous_friction_nm_s_rad * math.log(10.0)
+    brake = inertia / (m.k_t_nm_a * m.k_e_v_s_rad / m.resistance_ohm
+                       + m.viscous_friction_nm_s_rad) * math.log(10.0)
+    assert v["coast_s"] == pytest.approx(coast, abs=2e-3)
+    assert v["brake_s"] == pytest.approx(brake, abs=2e-3)
+    assert v["ratio"] == pytest.approx(v["coast_s"] / v["brake_s"])
+
+
+def test_the_gyros_drift_is_its_bias_until_the_still_calibration_removes_it():
+    p = apply_patch(LabParams(), {"sensors": {"gyro": {"bias": {"x": 1.5}}}})
+    v = run_experiment("gyro_drift", p, {"seconds": 5.0}).values
+    assert v["drift_raw_dps"] == pytest.approx(1.5, abs=0.02)  # whole counts of 8.75 mdps
+    assert abs(v["drift_calibrated_dps"]) < 0.02
+
+
+def test_the_seed_law_cannot_hold_the_bike_near_upright():
+    p = apply_patch(LabParams(), {"controller": {"kind": "seed", "seed_gain_pwm_deg2": 2.0}})
+    v = run_experiment("seed_torque", p, {"lean_deg": 2.0}).values
+    assert v["pwm"] == round(2.0 * 2.0**2)  # PWM = c·θ², θ in degrees
+    assert 0.0 < v["motor_torque_nm"] < v["gravity_torque_nm"]
+    assert v["ratio"] == pytest.approx(v["motor_torque_nm"] / v["gravity_torque_nm"])
+    assert v["balance_lean_deg"] > 2.0  # only further over does c·θ² beat m·g·l·sin θ
+
+
+def test_the_robots_step_needs_the_labs_robot_link(tmp_path):
+    with pytest.raises(ValueError, match="robot link"):
+        run_experiment("robot_readback", LabParams(), {})
+    robot = GOOD.replace("experiment: {name: drop, args: {lean0_deg: 5, lean1_deg: 30}}",
+                         "experiment: {name: robot_readback}").replace(
+        "target: run.fall_time_s", "target: run.robot_kp")
+    book = LessonBook({"01-test": parse_lesson_text(robot, "01-test.md")})  # no robot
+    bike = Bike()
+    book.enter(bike, "01-test", 0, {"t": 1.0})
+    with pytest.raises(ValueError, match="no robot link in this lab"):
+        book.run(bike, "01-test", 0)

@@ -17,8 +17,9 @@ from typing import Any
 import numpy as np
 import viser
 
-from app.core.lessons import LessonBook, StepRefused, fmt, render
+from app.core.lessons import StepRefused, fmt, render
 from app.core.params import ParamError
+from app.runtime.lessons import LessonBook
 
 NO_LESSON = "(choose a lesson)"
 
@@ -49,7 +50,7 @@ class _Bike:
 
 
 class LessonsTab:
-    """One browser's Lessons tab, bound to its bike and the server's LessonBook."""
+    """One browser's Lessons tab, bound to its bike and the lab's LessonBook."""
 
     def __init__(self, client: viser.ClientHandle, session: Any, book: LessonBook) -> None:
         self.client = client

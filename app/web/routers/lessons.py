@@ -1,9 +1,10 @@
 """The lessons: the list, each lesson's text and steps, a student's inputs, runs and checks,
 the printable worksheet, and the teacher's class × lessons grid and assignment.
 
-The panel's Lessons tab calls the same ``LessonBook`` methods as these routes, so a check
-is the same whichever asked. Every check is measured by the server on the caller's own
-bike (``app.core.lesson_runs``); nothing a client sends is taken as a measurement.
+The panel's Lessons tab calls the same ``LessonBook`` (the lab's one, here ``LessonsDep``)
+as these routes, so a check is the same whichever asked. Every check is measured by the
+server on the caller's own bike (``app.core.lessons.catalog``); nothing a client sends is
+taken as a measurement.
 
 Endpoints (bodies are strict JSON):
 - ``GET /api/lessons``: ``{"lessons": [summary...], "assigned": name|null, "locked": bool}``.
@@ -30,10 +31,11 @@ from fastapi import APIRouter, HTTPException, Response
 from fastapi.responses import HTMLResponse
 from pydantic import Field
 
-from app.core.lessons import Lesson, LessonBook, StepRefused, lesson_book, render
+from app.core.lessons import Lesson, StepRefused, render
 from app.core.params import ParamError, flatten
+from app.runtime.lessons import LessonBook
 from app.web.access import Refused
-from app.web.deps import BikeDep, LabDep, TeacherDep
+from app.web.deps import BikeDep, LabDep, LessonsDep, TeacherDep
 from app.web.errors import field_error, invalid, param_error, problem
 from app.web.models import CsvResponse, Strict
 from app.web.openapi import BIKE_CHANGE, TEACHER, TEACHER_ONLY, refusals
@@ -89,10 +91,6 @@ class LessonBike:
             self.view.reset(lean_deg)
 
 
-def _book(lab) -> LessonBook:
-    return lesson_book(lab)
-
-
 def _lesson(book: LessonBook, name: str) -> Lesson:
     try:
         return book.get(name)
@@ -128,44 +126,38 @@ def lesson_view(book: LessonBook, lesson: Lesson, sid: str) -> dict[str, Any]:
 
 
 @router.get("/api/lessons")
-def list_lessons(bike: BikeDep, lab: LabDep) -> dict:
-    book = _book(lab)
+def list_lessons(bike: BikeDep, book: LessonsDep) -> dict:
     return {"lessons": [book.summary(bike.id, n) for n in book.lessons],
             "assigned": book.assigned, "locked": book.assigned_lock}
 
 
 @router.get("/api/lessons/{name}", responses=NO_LESSON)
-def get_lesson(name: str, bike: BikeDep, lab: LabDep) -> dict:
-    book = _book(lab)
+def get_lesson(name: str, bike: BikeDep, book: LessonsDep) -> dict:
     return lesson_view(book, _lesson(book, name), bike.id)
 
 
 @router.post("/api/lessons/{name}/start", responses=STEP_CHANGE)
-def start_lesson(name: str, bike: BikeDep, lab: LabDep):
-    book = _book(lab)
+def start_lesson(name: str, bike: BikeDep, book: LessonsDep):
     _lesson(book, name)
     result = _do(book.start, LessonBike(bike), name)
     return result if isinstance(result, Response) else book.summary(bike.id, name)
 
 
 @router.get("/api/lessons/{name}/steps/{index}", responses=STEP_READ)
-def get_step(name: str, index: int, bike: BikeDep, lab: LabDep):
-    book = _book(lab)
+def get_step(name: str, index: int, bike: BikeDep, book: LessonsDep):
     _lesson(book, name)
     return _do(book.step_view, bike.id, name, index)
 
 
 @router.post("/api/lessons/{name}/steps/{index}/enter", responses=STEP_CHANGE)
-def enter(name: str, index: int, body: EnterIn, bike: BikeDep, lab: LabDep):
-    book = _book(lab)
+def enter(name: str, index: int, body: EnterIn, bike: BikeDep, book: LessonsDep):
     _lesson(book, name)
     result = _do(book.enter, LessonBike(bike), name, index, body.values)
     return result if isinstance(result, Response) else book.step_view(bike.id, name, index)
 
 
 @router.post("/api/lessons/{name}/steps/{index}/run", responses=STEP_CHANGE)
-def run_step(name: str, index: int, bike: BikeDep, lab: LabDep):
-    book = _book(lab)
+def run_step(name: str, index: int, bike: BikeDep, book: LessonsDep):
     lesson = _lesson(book, name)
     if 0 <= index < len(lesson.steps) and lesson.steps[index].experiment is not None \
             and lesson.steps[index].experiment.name == "robot_readback" and not bike.teacher:
@@ -177,15 +169,13 @@ def run_step(name: str, index: int, bike: BikeDep, lab: LabDep):
 
 
 @router.post("/api/lessons/{name}/steps/{index}/check", responses=STEP_CHANGE)
-def check_step(name: str, index: int, bike: BikeDep, lab: LabDep):
-    book = _book(lab)
+def check_step(name: str, index: int, bike: BikeDep, book: LessonsDep):
     _lesson(book, name)
     return _do(book.check, LessonBike(bike), name, index)
 
 
 @router.post("/api/lessons/{name}/steps/{index}/reset", responses=STEP_CHANGE)
-def reset_step(name: str, index: int, bike: BikeDep, lab: LabDep):
-    book = _book(lab)
+def reset_step(name: str, index: int, bike: BikeDep, book: LessonsDep):
     _lesson(book, name)
     result = _do(book.reset_step, LessonBike(bike), name, index)
     return result if isinstance(result, Response) else book.step_view(bike.id, name, index)
@@ -202,9 +192,8 @@ def _students(lab) -> list[tuple[str, str]]:
 
 
 @router.get("/api/teacher/lessons", responses=TEACHER, openapi_extra=TEACHER_ONLY)
-def teacher_grid(_: TeacherDep, lab: LabDep) -> dict:
+def teacher_grid(_: TeacherDep, lab: LabDep, book: LessonsDep) -> dict:
     """The class × lessons grid: steps passed, per student and lesson."""
-    book = _book(lab)
     students = _students(lab)
     grid = book.grid([sid for sid, _ in students])
     names = dict(students)
@@ -215,8 +204,7 @@ def teacher_grid(_: TeacherDep, lab: LabDep) -> dict:
 
 @router.get("/api/teacher/lessons.csv", response_class=CsvResponse, openapi_extra=TEACHER_ONLY,
             responses={200: {"description": "The class × lessons grid."}, **TEACHER})
-def teacher_grid_csv(_: TeacherDep, lab: LabDep) -> Response:
-    book = _book(lab)
+def teacher_grid_csv(_: TeacherDep, lab: LabDep, book: LessonsDep) -> Response:
     students = _students(lab)
     text = book.grid_csv([sid for sid, _ in students])
     names = dict(students)
@@ -236,9 +224,8 @@ def _csv_cell(text: str) -> str:
 
 @router.post("/api/teacher/lessons/assign", responses={**TEACHER, **NO_LESSON},
              openapi_extra=TEACHER_ONLY)
-def assign(body: AssignIn, _: TeacherDep, lab: LabDep):
+def assign(body: AssignIn, _: TeacherDep, lab: LabDep, book: LessonsDep):
     """Open a lesson on every student's lab, set up on every bike; optionally lock its set-up."""
-    book = _book(lab)
     registry = lab.registry
     if body.name is None:
         book.assign(None)
@@ -259,8 +246,8 @@ def assign(body: AssignIn, _: TeacherDep, lab: LabDep):
 
 # ---- the worksheet ----------------------------------------------------------------------------
 @router.get("/lessons/{name}/print", include_in_schema=False)
-def worksheet(name: str, lab: LabDep) -> HTMLResponse:
-    lesson = _lesson(_book(lab), name)
+def worksheet(name: str, book: LessonsDep) -> HTMLResponse:
+    lesson = _lesson(book, name)
     return HTMLResponse(worksheet_html(lesson))
 
 
