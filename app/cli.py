@@ -169,7 +169,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     if args.estimator:
         extra.append(f"estimator.kind={args.estimator}")
     params = _params(args.set, extra)
-    bike = SimBike(params, seed=args.seed, lean_deg=args.lean0_deg)
+    bike = SimBike.from_params(params, seed=args.seed, lean_deg=args.lean0_deg)
     if args.csv:
         try:
             handle = open(args.csv, "w", newline="")  # noqa: SIM115 - closed below

@@ -90,7 +90,7 @@ def main() -> None:
         t0 = time.perf_counter()
         stepping = 0.0
         for p in cells:
-            bike = SimBike(p, 0, 3.0)
+            bike = SimBike.from_params(p, 0, 3.0)
             t1 = time.perf_counter()
             run(bike, args.duration, push)
             stepping += time.perf_counter() - t1
@@ -120,7 +120,7 @@ def agreement(n: int) -> None:
     for seed in (0, 1):
         out = []
         for p in ps:
-            r = run(SimBike(p, seed, 3.0), 5.0, push)
+            r = run(SimBike.from_params(p, seed, 3.0), 5.0, push)
             out.append(r.fall_time_s if r.fell else np.nan)
         fall[seed] = np.array(out)
     t0 = fall[0]

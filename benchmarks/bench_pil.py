@@ -97,7 +97,7 @@ def main(argv: list[str] | None = None) -> int:
     budget_quiet = bike.budget.summary()  # TEL 100 Hz, as `bikelab pil` records
     stack = bike.board.stack_used()
     bike.close()
-    py = run(SimBike(params, seed=args.seed, lean_deg=2.0), 30.0)
+    py = run(SimBike.from_params(params, seed=args.seed, lean_deg=2.0), 30.0)
     print(f"emulator speed, lock-step    {speed:.2f} simulated s per wall s "
           f"(boot and the maker's calibration, body held: {boot_wall:.1f} s wall)")
 
@@ -130,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     d = params.derived()
     j_lim = d["pivot_inertia_kgm2"] * d["recovery_limit_rad_s"] / params.bike.wheel_axle_height_m
     found = {}
-    for name, make in (("Python brain", lambda: SimBike(params, seed=args.seed)),
+    for name, make in (("Python brain", lambda: SimBike.from_params(params, seed=args.seed)),
                        ("flashed binary", lambda: pil.PilBike(params, seed=args.seed, telemetry_hz=0))):
         found[name] = [largest(make, sign, 1.1 * j_lim, args.iters) for sign in (1.0, -1.0)]
         w = min(found[name])

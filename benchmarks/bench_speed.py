@@ -17,7 +17,7 @@ from app.core.simbike import SimBike, run
 
 
 def measure(params: LabParams, seconds: float) -> float:
-    bike = SimBike(params, seed=1, lean_deg=2.0)
+    bike = SimBike.from_params(params, seed=1, lean_deg=2.0)
     t0 = time.perf_counter()
     summary = run(bike, seconds)
     wall = time.perf_counter() - t0

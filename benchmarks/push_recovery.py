@@ -35,7 +35,7 @@ def physical_limit_ns(params: LabParams) -> tuple[float, float]:
 
 def survives(params: LabParams, impulse_ns: float, seed: int) -> bool:
     """True if the bike, pushed with ``impulse_ns`` at PUSH_AT_S, is standing at RUN_S."""
-    bike = SimBike(params, seed=seed)
+    bike = SimBike.from_params(params, seed=seed)
     summary = run(bike, RUN_S, pushes=[(PUSH_AT_S, impulse_ns)])
     return not summary.fell and abs(summary.final_lean_deg) < UPRIGHT_AT_END_DEG
 

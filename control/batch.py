@@ -36,6 +36,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from control.calibration import Calibration
+from control.driver import ACCEL_ALPHA, MARGIN_COUNTS
 
 if TYPE_CHECKING:
     from control.brain import BrainConfig
@@ -150,6 +151,7 @@ class BatchBrain:
         self.kp, self.ki, self.kd = arr(c.kp_nm_rad), arr(c.ki_nm_rad_s), arr(c.kd_nm_s_rad)
         self.kw = arr(c.kw_nm_s_rad) if c.kind == "pid_wheel" else np.zeros(n)
         self.torque_limit_nm = arr(c.k_t_nm_a) * arr(c.current_limit_a)
+        self.current_limit_a = arr(c.current_limit_a)
         self.max_duty = arr(c.output_limit_pct) / 100.0
         self.seed_max_pwm = np.round(PWM_MAX * arr(c.output_limit_pct) / 100.0)
         self.lqr = np.broadcast_to(np.asarray(c.lqr_gains, dtype=float), (n, 3)).copy()
@@ -183,6 +185,7 @@ class BatchBrain:
         self.prev_count = np.zeros(n)
         self.wheel_speed_rad_s = np.zeros(n)
         self.drive_prev = np.zeros(n)  # the speed the driver was last given
+        self.drive_change = np.zeros(n)  # its change per period, low-passed
         self.armed = np.ones(n, dtype=bool)
         self.held_s = np.zeros(n)
         self.torque_nm = np.zeros(n)
@@ -225,15 +228,19 @@ class BatchBrain:
         rearm = inside & (self.held_s >= self.hold)
         return (armed & ~trip) | rearm
 
-    def torque_to_pins(self, torque_nm: np.ndarray, wheel_speed_rad_s: np.ndarray
-                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """control/driver.py's ``TorqueDriver.command`` for every bike."""
-        lim = self.torque_limit_nm
-        torque = np.clip(torque_nm, -lim, lim)
-        # The current bound from the encoder speed extrapolated over the coming period.
-        ahead = 2.0 * wheel_speed_rad_s - self.drive_prev
+    def torque_to_pins(self, torque_nm: np.ndarray, wheel_speed_rad_s: np.ndarray,
+                       dt: float = math.inf) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """control/driver.py's ``TorqueDriver.command`` for every bike (one encoder count
+        per control period ``dt`` is the unit of the bound's margin; no dt, no margin)."""
+        # The current bound from the encoder speed expected over the coming period.
+        change = self.drive_change + ACCEL_ALPHA * (
+            (wheel_speed_rad_s - self.drive_prev) - self.drive_change)
+        ahead = wheel_speed_rad_s + change
+        self.drive_change = np.where(self.armed, change, self.drive_change)
         self.drive_prev = np.where(self.armed, wheel_speed_rad_s, self.drive_prev)
-        volts = torque * self.r / self.k_t + self.k_e * ahead
+        step = 2.0 * math.pi / (self.cpr * dt)
+        bound = np.maximum(self.current_limit_a * self.r - self.k_e * MARGIN_COUNTS * step, 0.0)
+        volts = np.clip(torque_nm * self.r / self.k_t, -bound, bound) + self.k_e * ahead
         with np.errstate(divide="ignore", invalid="ignore"):
             duty = np.where(self.supply > 0, np.minimum(np.abs(volts) / self.supply, self.max_duty), 0.0)
         pwm = np.round(duty * PWM_MAX)
@@ -325,7 +332,7 @@ class BatchBrain:
                     self.saturated = np.where(off, keep[2], self.saturated)
                     self.last_out = np.where(off, keep[3], self.last_out)
             self.torque_nm = np.where(self.armed, tau, self.torque_nm)
-            in1, in2, pwm = self.torque_to_pins(tau, raw)
+            in1, in2, pwm = self.torque_to_pins(tau, raw, dt)
         stop_pwm = np.where(self.brake, float(PWM_MAX), 0.0)
         a = self.armed
         return (np.where(a, in1, 0), np.where(a, in2, 0), np.where(a, pwm, stop_pwm))

@@ -90,7 +90,7 @@ class Brain:
     def _build_all(self) -> None:
         c = self.config
         self.estimator = make_estimator(c.estimator)
-        self.driver = TorqueDriver(c.motor, c.controller.output_limit_pct)
+        self.driver = self._driver(c)
         self.controller = make_controller(c.controller, self.driver, c.lqr_gains)
         self.safety = TiltCutoff(c.safety.tilt_cutoff_deg, c.safety.rearm_deg, c.safety.rearm_hold_s)
         self.wheel_filter = LowPass(c.estimator.wheel_speed_alpha)
@@ -123,7 +123,7 @@ class Brain:
             self.safety = TiltCutoff(s.tilt_cutoff_deg, s.rearm_deg, s.rearm_hold_s)
             self.safety.armed = armed
         if old.controller != config.controller or old.lqr_gains != config.lqr_gains:
-            self.driver = TorqueDriver(config.motor, config.controller.output_limit_pct)
+            self.driver = self._driver(config)
             same_kind = old.controller.kind == config.controller.kind
             if same_kind and isinstance(self.controller, PidLean | Seed):
                 self.controller.configure(config.controller)
@@ -133,9 +133,23 @@ class Brain:
             else:
                 self.controller = make_controller(config.controller, self.driver, config.lqr_gains)
 
+    @staticmethod
+    def _driver(c: BrainConfig) -> TorqueDriver:
+        # One encoder count per control period: the speed estimate's step (control/driver.py).
+        step = 2.0 * math.pi * c.controller.rate_hz / c.counts_per_rev
+        return TorqueDriver(c.motor, c.controller.output_limit_pct, step)
+
+    lockstep = False  # one update per control period (control/hw.py's Brain)
+    watchdog = False  # no link, so no link watchdog
+
     @property
     def torque_demand_nm(self) -> float:
         return self.controller.torque_nm
+
+    @property
+    def current_limited(self) -> bool:
+        """Whether the driver's current bound cut the torque this period."""
+        return self.driver.clamped
 
     def update(self, sample: RawSample, dt: float) -> BridgeCommand:
         """One pass of the loop: raw counts in, L298 pins out."""
@@ -162,6 +176,7 @@ class Brain:
 
         was_armed = self.armed
         self.armed = self.safety.update(self.lean_rad, dt)
+        self.driver.clamped = False  # until a torque law drives it this period
         if not self.armed:
             if was_armed:
                 self.controller.reset()

@@ -81,3 +81,42 @@ class BridgeCommand:
 
 
 COAST = BridgeCommand(0, 0, 0)
+
+
+class Brain(Protocol):
+    """What steps a robot's brain: raw counts and dt in, the L298's pins out, plus the
+    belief a telemetry row records.
+
+    ``control.brain.Brain`` is one (the Python brain, updated once per control period);
+    the firmware's binary on an emulated processor is another (firmware/pil), which runs
+    its own clock: ``lockstep`` is True for such a brain, and it is then updated every
+    physics step, with ``dt`` the physics step, and paces its control period itself.
+
+    | member             | meaning                                               | unit   |
+    |--------------------|-------------------------------------------------------|--------|
+    | update(sample, dt) | one pass of the loop: the pins to hold until the next  | —      |
+    | lean_rad           | the estimated lean                                     | rad    |
+    | gravity_lean_rad   | the lean the accelerometer alone gives (NaN: unknown)  | rad    |
+    | wheel_speed_rad_s  | the encoder's wheel speed, relative to the frame       | rad/s  |
+    | torque_demand_nm   | what the controller asked for                          | N·m    |
+    | current_limited    | the current bound cut the torque (NaN: not reported)   | bool   |
+    | armed              | the safety lets the motor run                          | bool   |
+    | watchdog           | a link watchdog holds the wheel stopped                | bool   |
+    """
+
+    lockstep: bool
+    lean_rad: float
+    gravity_lean_rad: float
+    wheel_speed_rad_s: float
+    armed: bool
+
+    def update(self, sample: RawSample, dt: float) -> BridgeCommand: ...
+
+    @property
+    def torque_demand_nm(self) -> float: ...
+
+    @property
+    def current_limited(self) -> bool | float: ...
+
+    @property
+    def watchdog(self) -> bool: ...

@@ -16,7 +16,7 @@ from app.core.simbike import SimBike, run
 
 def trial(label: str, *assignments: str) -> None:
     p = with_assignments(LabParams(), ["bike.imu_offset_deg=1", *assignments])
-    s = run(SimBike(p, seed=0, lean_deg=1.0), 10.0)
+    s = run(SimBike.from_params(p, seed=0, lean_deg=1.0), 10.0)
     fate = f"fell at {s.fall_time_s:.2f} s" if s.fell else "stands"
     print(f"{label:<34} {fate:<16} peak wheel speed {s.peak_abs_wheel_speed_rad_s:6.1f} rad/s")
 

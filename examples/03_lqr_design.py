@@ -30,7 +30,7 @@ def main() -> None:
     print("closed-loop poles:", np.round(closed_loop_poles(a, b, k).real, 2))
 
     p = with_assignments(LabParams(), ["controller.kind=lqr"])
-    s = run(SimBike(p, seed=0), 5.0, pushes=[(1.0, 0.05)])
+    s = run(SimBike.from_params(p, seed=0), 5.0, pushes=[(1.0, 0.05)])
     print(f"LQR after a 0.05 N·s push: fell={s.fell}, max lean {s.max_abs_lean_deg:.2f}°, "
           f"settled in {s.settle_time_s} s")
 

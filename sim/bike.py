@@ -32,8 +32,10 @@ Start and end
 
 Pushes
     A push is an impulse J (N·s) at height h, horizontal, positive to the left (+lean).
-    It is applied as a constant force J/(n·dt) over n steps, because an impulse applied
-    between steps loses about 4% to the joint's correction.
+    It is applied as a constant force J/(n·dt) over the n steps nearest
+    ``PhysicsParams.push_duration_s`` (5 ms by default: 5 steps at 1 kHz, 25 at 5 kHz), because
+    an impulse applied between steps loses about 4% to the joint's correction. A duration,
+    not a count of steps, so a push is the same shove at any physics rate.
 """
 
 from __future__ import annotations
@@ -55,7 +57,7 @@ class BikeWorld:
     def __init__(self, bike: BikeParams, physics: PhysicsParams, lean_deg: float = 0.0) -> None:
         self.bike = bike
         self.dt = 1.0 / physics.rate_hz
-        self.push_spread_steps = physics.push_spread_steps
+        self.push_steps = physics.push_steps
         self._build()
         self.reset(lean_deg)
 
@@ -145,7 +147,7 @@ class BikeWorld:
         """Queue a horizontal impulse (N·s, positive to the left) at ``height_m`` on the frame."""
         if not (math.isfinite(impulse_ns) and math.isfinite(height_m)):
             raise ValueError("push impulse and height must be finite")
-        n = self.push_spread_steps
+        n = self.push_steps
         self._push_force = impulse_ns / (n * self.dt)
         self._push_height = height_m
         self._push_steps_left = n

@@ -26,8 +26,8 @@ Inputs (the L298's pins, as the Arduino drives them)
 Thermal rating (flagged, never enforced)
     ``over_rating`` is set while the current exceeds the L298's ratings: 3 A at any
     instant (its non-repetitive peak), or 2 A continuous, taken as the RMS over a first-order
-    thermal window of THERMAL_TAU_S. ``limited`` is the same flag, under the name the
-    plant's state carries (``current_limited``).
+    thermal window of THERMAL_TAU_S. The plant's state carries it as ``over_rating``; it
+    is not the brain's current bound (the brain reports that clamp itself).
 
 Sign
     Positive torque acts on the wheel counter-clockwise seen from behind (the same sense
@@ -80,7 +80,7 @@ class MotorOutput:
     friction_nm: float  # drag on the wheel (frame gets the opposite)
     current_a: float
     voltage_v: float  # average voltage across the terminals
-    current_limited: bool  # over the L298's peak rating (a single evaluation has no history)
+    over_rating: bool  # over the L298's peak rating (a single evaluation has no history)
 
 
 def motor_torque(
@@ -91,7 +91,8 @@ def motor_torque(
     model.set_pins(in1, in2, pwm)
     net = model.net_torque(rel_speed_rad_s)
     friction = -motor.viscous_friction_nm_s_rad * rel_speed_rad_s
-    return MotorOutput(net - friction, friction, model.current_a, model.voltage_v, model.limited)
+    return MotorOutput(net - friction, friction, model.current_a, model.voltage_v,
+                       model.over_rating)
 
 
 class MotorModel:
@@ -102,7 +103,7 @@ class MotorModel:
     """
 
     __slots__ = ("_alpha", "_b", "_duty", "_in1", "_in2", "_ke", "_kt", "_r", "_supply",
-                 "current_a", "limited", "mean_sq_a2", "peak_a")
+                 "current_a", "mean_sq_a2", "over_rating", "peak_a")
 
     def __init__(self, motor: MotorParams, dt_s: float = 1e-3) -> None:
         self._kt = motor.k_t_nm_a
@@ -117,12 +118,7 @@ class MotorModel:
         self.current_a = 0.0
         self.mean_sq_a2 = 0.0  # i² averaged over the thermal window
         self.peak_a = 0.0  # largest |i| so far
-        self.limited = False
-
-    @property
-    def over_rating(self) -> bool:
-        """Over 3 A now, or over 2 A RMS over the thermal window."""
-        return self.limited
+        self.over_rating = False  # over 3 A now, or over 2 A RMS over the thermal window
 
     @property
     def rms_a(self) -> float:
@@ -156,8 +152,8 @@ class MotorModel:
         mag = abs(current)
         if mag > self.peak_a:
             self.peak_a = mag
-        self.limited = (mag > L298_PEAK_A
-                        or self.mean_sq_a2 > L298_CONTINUOUS_A * L298_CONTINUOUS_A)
+        self.over_rating = (mag > L298_PEAK_A
+                            or self.mean_sq_a2 > L298_CONTINUOUS_A * L298_CONTINUOUS_A)
         return self._kt * current - self._b * rel_speed_rad_s
 
 

@@ -323,16 +323,24 @@ class PhysicsParams(Section):
 
     rate_hz: int = Field(
         1000, ge=1000, le=10000,
-        description="Physics steps per simulated second; at 1 kHz a fall's timing is 0.2% off.",
+        description="Physics steps per simulated second; at 1 kHz a fall from 3–10° takes "
+                    "0.16–0.31% longer than the exact equation's.",
         json_schema_extra={"unit": "Hz", "step": 100,
                            "label": "Physics rate"},
     )
-    push_spread_steps: int = Field(
-        5, ge=1, le=50,
-        description="A push is spread as a force over this many steps so it arrives whole.",
-        json_schema_extra={"unit": "steps", "step": 1,
-                           "label": "Push spread"},
+    push_duration_s: float = Field(
+        0.005, ge=0.001, le=0.05,
+        description="A push is spread as a constant force over this long (the whole physics "
+                    "steps nearest it), so it arrives whole.",
+        json_schema_extra={"unit": "s", "step": 0.001,
+                           "label": "Push duration"},
     )
+
+    @property
+    def push_steps(self) -> int:
+        """Physics steps a push is spread over: the whole number nearest
+        ``push_duration_s``·``rate_hz``, at least one."""
+        return max(1, math.floor(self.push_duration_s * self.rate_hz + 0.5))
 
 
 MIN_MOTOR_STEPS = 5  # physics steps the motor's time constant must span at least

@@ -4,14 +4,17 @@ It takes the L298's pins (IN1, IN2, PWM duty), runs the physics, motor and senso
 number of physics steps, and returns the sensors' registers as raw counts. It also gives
 the true state for display and for tests; the brain never sees that.
 
-The same interface is implemented by the real robot on a serial port, so the wiring that
-steps a plant does not care which it has.
+``Plant`` is that interface as a Protocol: what app/core/simbike.py steps, beside a brain
+(control/hw.py's ``Brain``). SimPlant is the one body that has it. A real robot on a
+serial port is not a Plant: its brain is on the robot, and the host sees its telemetry
+over the protocol (app/robot), with no true state to read.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -34,13 +37,50 @@ class PlantState:
     wheel_angle_rad: float
     motor_current_a: float
     motor_torque_nm: float
-    current_limited: bool
+    over_rating: bool  # the current over the L298's ratings (sim/motor.py), not a clamp
     in1: int
     in2: int
     pwm: int
     bridge: str
     push_force_n: float
     fallen: bool
+
+
+class Plant(Protocol):
+    """A body behind the hardware interface: pins in, registers out, time as steps.
+
+    | member                | meaning                                              |
+    |-----------------------|------------------------------------------------------|
+    | read()                | the registers as raw counts (control/hw.py's RawSample) |
+    | command(in1, in2, pwm)| the L298's pins, held until the next command         |
+    | advance(steps)        | run this many physics steps (``dt`` s each)          |
+    | state()               | the true state, for display (never for the brain)    |
+    | push(impulse, height) | a shove, N·s positive to the left, at a height (m)   |
+    | reset(lean_deg)       | stood at this lean, at rest; time back to 0          |
+    | take_pushed_ns()      | the impulse pushes delivered since the last call     |
+    | t_s, dt               | the body's time and its physics step (s)             |
+    | lean_rad, wheel_speed_rad_s, fallen, pushing | the true state's hot readings |
+    """
+
+    t_s: float
+    dt: float
+
+    def read(self) -> ImuSample: ...
+    def command(self, in1: int, in2: int, pwm: int) -> None: ...
+    def advance(self, steps: int) -> None: ...
+    def state(self) -> PlantState: ...
+    def push(self, impulse_ns: float, height_m: float | None = None) -> None: ...
+    def reset(self, lean_deg: float = 0.0) -> None: ...
+    def take_pushed_ns(self) -> float: ...
+
+    @property
+    def lean_rad(self) -> float: ...
+    @property
+    def wheel_speed_rad_s(self) -> float: ...
+    @property
+    def fallen(self) -> bool: ...
+    @property
+    def pushing(self) -> bool: ...
 
 
 class SimPlant:
@@ -69,6 +109,8 @@ class SimPlant:
         # Past this the chassis is in the ground: a step too large for the contact to hold.
         self._ground_rad = math.radians(bike.fall_lean_deg + GROUND_SLOP_DEG)
         self._pins = (0, 0, 0)
+        self._held_s = 0.0  # the clock of holds by hand (hold_still), apart from t_s
+        self._held_next = [0.0, 0.0, 0.0]
         self._restart()
 
     def _restart(self) -> None:
@@ -194,7 +236,7 @@ class SimPlant:
             wheel_angle_rad=w.wheel_angle_rad,
             motor_current_a=self.motor.current_a,
             motor_torque_nm=self._torque,
-            current_limited=self.motor.limited,
+            over_rating=self.motor.over_rating,
             in1=in1,
             in2=in2,
             pwm=pwm,
@@ -203,16 +245,49 @@ class SimPlant:
             fallen=w.fallen,
         )
 
-    def readout(self) -> tuple:
-        """The state as a plain tuple, cheaply, for telemetry recorded every period:
-        (t_s, lean_rad, lean_rate_rad_s, wheel_speed_rad_s, motor_current_a,
-        motor_torque_nm, in1, in2, pwm, push_force_n, fallen)."""
-        w = self.world
-        lean, rate = w.angle_and_rate()
-        in1, in2, pwm = self._pins
-        return (self.t_s, lean, rate, w.wheel_abs_speed_rad_s - rate, self.motor.current_a,
-                self._torque, in1, in2, pwm, w.push_force_n, w.fallen)
-
     @property
     def lean_deg(self) -> float:
         return math.degrees(self.world.lean_rad)
+
+    @property
+    def lean_rad(self) -> float:
+        """θ, the true lean (positive to the left)."""
+        return self.world.lean_rad
+
+    @property
+    def wheel_speed_rad_s(self) -> float:
+        """φ̇, the wheel's true speed relative to the frame."""
+        return self.world.wheel_speed_rad_s
+
+    @property
+    def fallen(self) -> bool:
+        """The chassis has touched the ground."""
+        return self.world.fallen
+
+    @property
+    def pushing(self) -> bool:
+        """A push is still being delivered."""
+        return self.world.pushing
+
+    def take_pushed_ns(self) -> float:
+        """Impulse delivered by pushes since the last call (N·s, positive to the left)."""
+        return self.world.take_pushed_ns()
+
+    def hold_still(self, dt_s: float, lean_deg: float) -> None:
+        """The bike held still by hand at ``lean_deg`` for ``dt_s`` more (its time does not
+        advance): each chip latches a reading whenever its own period comes round on the
+        hold's clock, as it would while a brain boots."""
+        imu = self.imu
+        self._held_s += dt_s
+        t = self._held_s + 1e-9
+        due = self._held_next
+        lean = math.radians(lean_deg)
+        if t >= due[0]:
+            imu.sample_accel(lean, 0.0, 0.0)
+            due[0] += imu.accel_period_s
+        if t >= due[1]:
+            imu.sample_gyro(0.0)
+            due[1] += imu.gyro_period_s
+        if t >= due[2]:
+            imu.sample_mag(lean, 0.0)
+            due[2] += imu.mag_period_s

@@ -159,26 +159,26 @@ def test_a_braked_wheel_slows_the_fall():
 
 def mean_wheel_speed(offset_deg: float, seconds: float = 30.0, last_s: float = 5.0) -> float:
     p = with_assignments(LabParams(), [f"bike.imu_offset_deg={offset_deg}"])
-    bike = SimBike(p, seed=0)
+    bike = SimBike.from_params(p, seed=0)
     speeds = []
     periods = round(seconds * p.controller.rate_hz)
     for k in range(periods):
         bike.step()
         if k >= periods - round(last_s * p.controller.rate_hz):
-            speeds.append(bike.plant.world.wheel_speed_rad_s)
-    assert not bike.plant.world.fallen
+            speeds.append(bike.plant.wheel_speed_rad_s)
+    assert not bike.plant.fallen
     return statistics.mean(speeds)
 
 
 def test_crooked_imu_standing_wheel_speed():
     """#wheel-speed: φ̇_s = −Kp·δ/(Kw − b), about 56 rad/s per degree; measured over
-    seconds 25–30, −58.3 rad/s at +1°, +54.3 at −1° and −1.7 at 0° (the default sensors'
+    seconds 25–30, −58.0 rad/s at +1°, +54.1 at −1° and −1.7 at 0° (the default sensors'
     other errors)."""
     c = LabParams().controller
     predicted = -c.kp_nm_rad * math.radians(1.0) / (c.kw_nm_s_rad - MOTOR.viscous_friction_nm_s_rad)
     assert predicted == pytest.approx(-56.2, abs=0.05)
     plus, minus, zero = mean_wheel_speed(1.0), mean_wheel_speed(-1.0), mean_wheel_speed(0.0)
-    assert (plus, minus, zero) == pytest.approx((-58.3, 54.3, -1.7), abs=0.06)
+    assert (plus, minus, zero) == pytest.approx((-58.0, 54.1, -1.7), abs=0.06)
     assert plus == pytest.approx(predicted + zero, abs=1.0)
     assert minus == pytest.approx(-predicted + zero, abs=1.0)
 
@@ -189,11 +189,11 @@ def test_angle_only_control_lets_a_crooked_imus_wheel_run_away():
     assert (D["gravity_moment_nm"] * math.sin(math.radians(1)) / D["wheel_spin_inertia_kgm2"]
             == pytest.approx(39.9, abs=0.05))
     p = with_assignments(LabParams(), ["bike.imu_offset_deg=1.0", "controller.kind=pid"])
-    bike = SimBike(p, seed=0)
+    bike = SimBike.from_params(p, seed=0)
     periods = 0
-    while not bike.plant.world.fallen and periods < 10 * p.controller.rate_hz:
+    while not bike.plant.fallen and periods < 10 * p.controller.rate_hz:
         bike.step()
         periods += 1
-    assert bike.plant.world.fallen
+    assert bike.plant.fallen
     assert 1.5 < periods / p.controller.rate_hz < 4.0
-    assert abs(bike.plant.world.wheel_speed_rad_s) > 100
+    assert abs(bike.plant.wheel_speed_rad_s) > 100

@@ -17,10 +17,11 @@ import numpy as np
 from app.core.experiments import motor_constants
 from app.core.params import LabParams
 from app.core.row import Row
+from control import hw
 from control.brain import Brain, BrainConfig
 from control.calibration import Calibration, gyro_still
 from control.lqr import bryson, closed_loop_poles, lqr
-from sim.plant import SimPlant
+from sim.plant import Plant, SimPlant
 from sim.reference import PlantParams, linear_model
 
 _DEG = 180.0 / math.pi
@@ -84,17 +85,37 @@ def boot_calibration(plant: SimPlant, p: LabParams) -> Calibration:
 
 
 class SimBike:
-    """A simulated plant and its brain, stepped one control period at a time."""
+    """A plant and its brain, stepped one control period at a time (dm_control's
+    ``Environment(physics, task)``: the parts are made elsewhere and handed in).
 
-    def __init__(self, params: LabParams, seed: int = 0, lean_deg: float = 0.0) -> None:
+    ``plant`` is sim/plant.py's ``Plant``, ``brain`` control/hw.py's ``Brain``; ``params``
+    sets the control period and the physics steps in it. ``from_params`` builds today's
+    pair, a SimPlant and the Python brain booted on it; firmware/pil composes the same
+    SimPlant with the firmware's binary as the brain.
+    """
+
+    def __init__(self, plant: Plant, brain: hw.Brain, params: LabParams,
+                 calibration: Calibration | None = None, seed: int = 0,
+                 rng: np.random.Generator | None = None) -> None:
+        self.plant = plant
+        self.brain = brain
         self.params = params
+        self.calibration = calibration if calibration is not None else Calibration()
         self.seed = seed
-        self.rng = np.random.default_rng(seed)
-        p = params
-        self.plant = SimPlant(p.bike, p.motor, p.sensors, p.physics, self.rng, lean_deg)
-        self.calibration = boot_calibration(self.plant, p)
-        self.brain = Brain(brain_config(p, self.calibration))
+        self.rng = rng if rng is not None else np.random.default_rng(seed)
         self._rates_of: tuple = (None, 0.0, 0)
+
+    @classmethod
+    def from_params(cls, params: LabParams, seed: int = 0, lean_deg: float = 0.0) -> SimBike:
+        """The simulated body at ``lean_deg`` and the Python brain, booted on it (its
+        accelerometer calibration as ``boot_calibration`` has it, its gyro bias measured
+        with the bike held still); the noise from ``seed``."""
+        p = params
+        rng = np.random.default_rng(seed)
+        plant = SimPlant(p.bike, p.motor, p.sensors, p.physics, rng, lean_deg)
+        calibration = boot_calibration(plant, p)
+        brain = Brain(brain_config(p, calibration))
+        return cls(plant, brain, p, calibration, seed, rng)
 
     @property
     def dt_control(self) -> float:
@@ -107,11 +128,20 @@ class SimBike:
         return self.params.steps_per_control
 
     def step(self) -> None:
-        """Read sensors, run the brain, write the pins, run physics for one period."""
+        """Read sensors, run the brain, write the pins, run physics for one period (a
+        brain in lock-step: that, every physics step of the period)."""
         _, dt, steps = self._rates()
-        command = self.brain.update(self.plant.read(), dt)
-        self.plant.command(command.in1, command.in2, command.pwm)
-        self.plant.advance(steps)
+        plant, brain = self.plant, self.brain
+        if brain.lockstep:
+            h = plant.dt
+            for _ in range(steps):
+                command = brain.update(plant.read(), h)
+                plant.command(command.in1, command.in2, command.pwm)
+                plant.advance(1)
+            return
+        command = brain.update(plant.read(), dt)
+        plant.command(command.in1, command.in2, command.pwm)
+        plant.advance(steps)
 
     def _rates(self) -> tuple:
         """(params, dt_control, steps_per_control), worked out again whenever ``params`` is
@@ -119,23 +149,26 @@ class SimBike:
         path is spared two property calls a period."""
         rates = self._rates_of
         if rates[0] is not self.params:
-            p = self.params
-            rates = self._rates_of = (p, 1.0 / p.controller.rate_hz, p.steps_per_control)
+            rates = self._rates_of = (self.params, self.dt_control, self.steps_per_control)
         return rates
 
     def row(self) -> Row:
-        """The period just run, as telemetry records it (takes the pushes' impulse)."""
+        """The period just run, as telemetry records it (takes the pushes' impulse): the
+        body's truth beside the brain's belief."""
         s = self.plant.state()
         b = self.brain
-        push_n = self.plant.world.take_pushed_ns() / self.dt_control
+        push_n = self.plant.take_pushed_ns() / self.dt_control
+        limited = b.current_limited
         return Row(
             t_s=s.t_s, lean_deg=s.lean_rad * _DEG, lean_est_deg=b.lean_rad * _DEG,
             gravity_lean_deg=b.gravity_lean_rad * _DEG, lean_rate_deg_s=s.lean_rate_rad_s * _DEG,
             wheel_speed_rad_s=s.wheel_speed_rad_s, wheel_speed_est_rad_s=b.wheel_speed_rad_s,
             wheel_angle_rad=s.wheel_angle_rad, pwm_duty=s.pwm, in1=s.in1, in2=s.in2,
             motor_current_a=s.motor_current_a, motor_torque_nm=s.motor_torque_nm,
-            torque_demand_nm=b.torque_demand_nm, current_limited=int(s.current_limited),
-            push_force_n=push_n, armed=int(b.armed), fallen=int(s.fallen), watchdog=0,
+            torque_demand_nm=b.torque_demand_nm,
+            current_limited=limited if limited != limited else int(limited),  # NaN: unknown
+            push_force_n=push_n, armed=int(b.armed), fallen=int(s.fallen),
+            watchdog=int(b.watchdog),
         )
 
 
@@ -144,7 +177,7 @@ class Summary:
     """What a headless run reports."""
 
     fell: bool = False
-    fall_time_s: float | None = None
+    fall_time_s: float | None = None  # the end of the control period it first lay down in
     max_abs_lean_deg: float = 0.0
     rms_lean_deg: float = 0.0
     peak_abs_wheel_speed_rad_s: float = 0.0
@@ -186,22 +219,22 @@ def run(
         bike.step()
         if on_record:
             on_record(bike.row())
-        state_lean = math.degrees(plant.world.lean_rad)
+        state_lean = math.degrees(plant.lean_rad)
         a = abs(state_lean)
         summary.max_abs_lean_deg = max(summary.max_abs_lean_deg, a)
         summary._sum_sq += state_lean * state_lean
         summary._n += 1
-        w = abs(plant.world.wheel_speed_rad_s)
+        w = abs(plant.wheel_speed_rad_s)
         summary.peak_abs_wheel_speed_rad_s = max(summary.peak_abs_wheel_speed_rad_s, w)
-        if plant.world.fallen and not summary.fell:
+        if plant.fallen and not summary.fell:
             summary.fell = True
             summary.fall_time_s = plant.t_s
-        if a > SETTLE_BAND_DEG or plant.world.pushing:
+        if a > SETTLE_BAND_DEG or plant.pushing:
             outside_since = plant.t_s
             settled_at = None
         elif settled_at is None and outside_since is not None:
             settled_at = outside_since
-    summary.final_lean_deg = math.degrees(plant.world.lean_rad)
+    summary.final_lean_deg = math.degrees(plant.lean_rad)
     summary.rms_lean_deg = math.sqrt(summary._sum_sq / max(summary._n, 1))
     if not summary.fell and settled_at is not None:
         summary.settle_time_s = max(settled_at - last_disturbance, 0.0)

@@ -114,7 +114,7 @@ class InProcessRunner:
     def __init__(self, params: LabParams | None = None, seed: int = 0,
                  lean_deg: float = 2.0) -> None:
         self.lock = threading.RLock()
-        self.bike = SimBike(params or LabParams(), seed=seed, lean_deg=lean_deg)
+        self.bike = SimBike.from_params(params or LabParams(), seed=seed, lean_deg=lean_deg)
         self.paused = False
         self.speed = 1.0
         self._step_requests = 0
@@ -188,7 +188,7 @@ class InProcessRunner:
                                        gyro.gyro_bias, source=accel.source)
         bike.brain = Brain(brain_config(bike.params, bike.calibration))
         self._time_debt_s = 0.0
-        bike.plant.world.take_pushed_ns()
+        bike.plant.take_pushed_ns()  # a push under way before the reset is not counted
         if self._sink is not None:
             self._sink.restart(bike.params.controller.rate_hz)
             self._sink.put(bike.row().values())

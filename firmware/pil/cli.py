@@ -204,7 +204,7 @@ def _serve(bike, args, pil, usage_error) -> int:
         if out:
             link.write(out)
         plant = bike.plant
-        if plant.world.fallen:
+        if plant.fallen:
             if fallen_since[0] is None:
                 fallen_since[0] = plant.t_s
             elif plant.t_s - fallen_since[0] > RESTAND_AFTER_S:

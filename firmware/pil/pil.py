@@ -1,9 +1,11 @@
 """Processor in the loop: the firmware's own binary, on an emulated ATmega32U4, balancing the
 simulated body.
 
-    PilBike(params, seed, lean_deg)   boots the binary (held still for its gyro calibration),
-                                      then step() runs one control period in lock-step
-    run(bike, duration_s, pushes)     app.core.simbike.run works on a PilBike unchanged
+    PilBike(params, seed, lean_deg)   a SimBike of a SimPlant and an AvrBrain (the binary
+                                      as control/hw.py's Brain): boots the binary (held
+                                      still for its gyro calibration), then step() runs one
+                                      control period in lock-step
+    run(bike, duration_s, pushes)     app.core.simbike.run, as for any SimBike
     serve(url, ...)                   the emulated robot on a pty or TCP port, paced in real
                                       time, for `bikelab serve` (or any host) to connect to
 
@@ -32,10 +34,10 @@ from pathlib import Path
 
 from app.core.experiments import JIG_POSE
 from app.core.params import LabParams
-from app.core.row import Row
+from app.core.simbike import SimBike
 from app.robot import protocol as proto
 from app.robot.table import robot_fields
-from sim.imu import encoder_count
+from control.hw import BridgeCommand, RawSample
 from sim.plant import SimPlant
 
 try:  # imported as a package module or from its own folder
@@ -83,18 +85,6 @@ def _leaf(params, dotted: str):
 
 
 @dataclass
-class Telemetry:
-    """The firmware's latest TEL line: what it estimates and decides."""
-
-    lean_deg: float = 0.0
-    rate_deg_s: float = 0.0
-    wheel_rad_s: float = 0.0
-    torque_nm: float = 0.0
-    armed: bool = True
-    mode: str = "tune"
-
-
-@dataclass
 class Budget:
     """Cycles the firmware spent per control period, from the emulator's cycle counter."""
 
@@ -128,75 +118,90 @@ class Budget:
         }
 
 
-class PilBike:
-    """The simulated body with the firmware's binary as its brain, in lock-step."""
+NO_TELEMETRY = proto.Telemetry(cycle=0, t_ms=0, lean_deg=0.0, lean_rate_deg_s=0.0,
+                               wheel_speed_rad_s=0.0, torque_nm=0.0, in1=0, in2=0, pwm=0,
+                               armed=True, mode="tune")
 
-    def __init__(self, params: LabParams | None = None, seed: int = 0, lean_deg: float = 0.0,
-                 eeprom: bytes | None = None, telemetry_hz: float = 100.0,
-                 elf: Path | None = None, keep_raw: bool = False) -> None:
-        import numpy as np
 
-        self.params = p = params or LabParams()
-        if p.physics.rate_hz % RATE_HZ:
-            raise PilError(f"physics.rate_hz must be a multiple of the firmware's {RATE_HZ} Hz")
-        self.seed = seed
-        self.rng = np.random.default_rng(seed)
-        self.plant = SimPlant(p.bike, p.motor, p.sensors, p.physics, self.rng, lean_deg)
-        self.lean0_deg = lean_deg
-        self.dt_control = 1.0 / RATE_HZ
-        self.steps_per_control = p.physics.rate_hz // RATE_HZ
-        self.cycles_per_step = F_CPU // p.physics.rate_hz
-        built_elf, lib = build()
-        self.elf = Path(elf or built_elf)
-        self.board = Board(self.elf, lib, eeprom=b"\xff" * _board.EEPROM_SIZE)
-        self.tel = Telemetry()
-        self.events: list[tuple[float, str]] = []  # (plant time, EVT text)
+class AvrBrain:
+    """The firmware's binary on the emulated ATmega32U4 as a brain (control/hw.py's
+    ``Brain``), in lock-step: ``update(sample, dt)`` hands it the registers that changed and
+    the encoder's count, runs the AVR for dt's cycles (16,000 for a 1 ms physics step) and
+    reads the pins it drives. Its control period is its own (Timer0's 5 ms).
+
+    Its belief is what its latest TEL line says (lean, wheel speed, torque, armed); the
+    gravity-only lean and the current bound's clamp are not on the wire (NaN). ``events``
+    is its EVT lines with the brain's time, the seconds it has run in lock-step.
+    """
+
+    lockstep = True
+    gravity_lean_rad = math.nan  # not on the wire
+    current_limited = math.nan  # the firmware does not report its current bound's clamp
+
+    def __init__(self, board: Board, keep_raw: bool = False) -> None:
+        self.board = board
+        self.keep_raw = keep_raw  # keep the bytes as sent, for a link (take_raw)
+        self.events: list[tuple[float, str]] = []  # (brain time, EVT text)
         self.replies: list[proto.Frame] = []  # every other line the firmware sent
         self.budget = Budget()
-        self.parser = proto.LineParser()
         self.ready_banners = 0
-        self.keep_raw = keep_raw  # keep the bytes as sent, for a link (take_raw)
+        self.t_s = 0.0
         self._raw = bytearray()
-        self._seq = 0
-        self._wall = 0.0
-        self._sim = 0.0
-        self._cpr = p.sensors.encoder.counts_per_rev
-        self._last = (None, None, None)
-        self.released = False
-        self.held_s = 0.0
-        settings = firmware_assignments(p)
-        if eeprom is None:
-            eeprom = provisioned_eeprom(p, seed, settings)
-            settings = []
-        self.board.set_eeprom(eeprom)
-        self.boot()
-        for name, text in settings:
-            self.request("SET", name, text, held=True)
-        if telemetry_hz:
-            self.request("TEL", telemetry_hz, held=True)
-        self.release()
+        self._cycles: tuple[float, int] = (0.0, 0)  # (dt, cycles in it)
+        self.restart_link()
+        self._telemetry(NO_TELEMETRY)
 
-    # --- the link -------------------------------------------------------------------------
+    def restart_link(self) -> None:
+        """After a power cycle: a new parser, sequence numbers from 1, every register anew."""
+        self.parser = proto.LineParser()
+        self._seq = 0
+        self._last: tuple = (None, None, None)
+
+    def _telemetry(self, tel: proto.Telemetry) -> None:
+        self.tel = tel
+        self.lean_rad = math.radians(tel.lean_deg)
+        self.wheel_speed_rad_s = tel.wheel_speed_rad_s
+        self.torque_demand_nm = tel.torque_nm
+        self.armed = tel.armed
+
+    @property
+    def watchdog(self) -> bool:
+        """The latest event is the link watchdog's stop."""
+        return bool(self.events) and self.events[-1][1].endswith("WDT")
+
+    def update(self, sample: RawSample, dt: float) -> BridgeCommand:
+        """One physics step of lock-step: the pins the AVR drives at its end."""
+        self.t_s += dt
+        self.tick(sample, dt)
+        pins = self.board.pins()
+        return BridgeCommand(pins.in1, pins.in2, pins.pwm)
+
+    def tick(self, sample: RawSample, dt: float) -> None:
+        """Run the AVR for ``dt`` with these registers (the bike held or moving)."""
+        board = self.board
+        a, g, m = self._last
+        if sample.accel is not a:
+            board.accel(*sample.accel)
+        if sample.gyro is not g:
+            board.gyro(*sample.gyro)
+        if sample.mag is not m:
+            board.mag(*sample.mag)
+        self._last = (sample.accel, sample.gyro, sample.mag)
+        if self._cycles[0] != dt:
+            self._cycles = (dt, round(F_CPU * dt))
+        board.step(self._cycles[1], sample.encoder_count)
+        self._take_output()
+        work = board.work()
+        if work:
+            self.budget.control.extend(w for w, _, _ in work)
+            self.budget.protocol.extend(p for _, p, _ in work)
+            self.budget.link.extend(k for _, _, k in work)
 
     def send(self, verb: str, *args: object) -> int:
         """Queue a line for the firmware; its sequence number."""
         self._seq = (self._seq % 0xFFFF) + 1
         self.board.write(proto.encode(verb, self._seq, *args))
         return self._seq
-
-    def request(self, verb: str, *args: object, timeout_s: float = 2.0,
-                held: bool | None = None) -> list[proto.Frame]:
-        """Send a line and run until the firmware answers it (ACK/NAK/VAL/END…, same seq)."""
-        seq = self.send(verb, *args)
-        start = len(self.replies)
-        limit = round(timeout_s * 1000)
-        final = {"ACK", "NAK", "VAL", "END", "READY", "STAT"}
-        for _ in range(limit):
-            self._tick_ms(held=not self.released if held is None else held)
-            got = [f for f in self.replies[start:] if f.seq == seq and f.verb in final]
-            if got:
-                return [f for f in self.replies[start:] if f.seq == seq]
-        raise PilError(f"no answer to {verb} within {timeout_s} s")
 
     def _take_output(self) -> None:
         data = self.board.read()
@@ -206,14 +211,11 @@ class PilBike:
             self._raw += data
         for frame in self.parser.feed(data):
             if frame.verb == "TEL":
-                a = frame.args
-                try:
-                    self.tel = Telemetry(float(a[1]), float(a[2]), float(a[3]), float(a[4]),
-                                         a[8] == "1", a[9])
-                except (IndexError, ValueError):
-                    pass
+                msg = proto.message(frame)
+                if isinstance(msg, proto.Telemetry):
+                    self._telemetry(msg)
             elif frame.verb == "EVT":
-                self.events.append((self.plant.t_s, " ".join(frame.args)))
+                self.events.append((self.t_s, " ".join(frame.args)))
             elif frame.verb == "RAW":
                 pass
             else:
@@ -227,68 +229,113 @@ class PilBike:
         self._raw.clear()
         return out
 
+
+class PilBike(SimBike):
+    """The simulated body with the firmware's binary as its brain: a SimPlant and an
+    ``AvrBrain``, stepped by SimBike in lock-step. The link, the boot and the holds by
+    hand are here; ``calibration`` is the nominal one (the firmware keeps its own)."""
+
+    def __init__(self, params: LabParams | None = None, seed: int = 0, lean_deg: float = 0.0,
+                 eeprom: bytes | None = None, telemetry_hz: float = 100.0,
+                 elf: Path | None = None, keep_raw: bool = False) -> None:
+        import numpy as np
+
+        p = params or LabParams()
+        if p.physics.rate_hz % RATE_HZ:
+            raise PilError(f"physics.rate_hz must be a multiple of the firmware's {RATE_HZ} Hz")
+        rng = np.random.default_rng(seed)
+        plant = SimPlant(p.bike, p.motor, p.sensors, p.physics, rng, lean_deg)
+        built_elf, lib = build()
+        self.elf = Path(elf or built_elf)
+        board = Board(self.elf, lib, eeprom=b"\xff" * _board.EEPROM_SIZE)
+        super().__init__(plant, AvrBrain(board, keep_raw), p, seed=seed, rng=rng)
+        self.avr: AvrBrain = self.brain  # type: ignore[assignment]
+        self.lean0_deg = lean_deg
+        self._wall = 0.0
+        self._sim = 0.0
+        self.released = False
+        self.held_s = 0.0
+        settings = firmware_assignments(p)
+        if eeprom is None:
+            eeprom = provisioned_eeprom(p, seed, settings)
+            settings = []
+        board.set_eeprom(eeprom)
+        self.boot()
+        for name, text in settings:
+            self.request("SET", name, text, held=True)
+        if telemetry_hz:
+            self.request("TEL", telemetry_hz, held=True)
+        self.release()
+
+    @property
+    def dt_control(self) -> float:
+        return 1.0 / RATE_HZ  # the firmware's own period
+
+    @property
+    def steps_per_control(self) -> int:
+        return self.params.physics.rate_hz // RATE_HZ
+
+    # what the AVR brain holds, under the names a PilBike has always had
+    board = property(lambda self: self.avr.board)
+    tel = property(lambda self: self.avr.tel)
+    events = property(lambda self: self.avr.events)
+    replies = property(lambda self: self.avr.replies)
+    budget = property(lambda self: self.avr.budget)
+    ready_banners = property(lambda self: self.avr.ready_banners)
+
+    # --- the link -------------------------------------------------------------------------
+
+    def send(self, verb: str, *args: object) -> int:
+        """Queue a line for the firmware; its sequence number."""
+        return self.avr.send(verb, *args)
+
+    def take_raw(self) -> bytes:
+        """The bytes the firmware sent since the last call (with keep_raw)."""
+        return self.avr.take_raw()
+
+    def request(self, verb: str, *args: object, timeout_s: float = 2.0,
+                held: bool | None = None) -> list[proto.Frame]:
+        """Send a line and run until the firmware answers it (ACK/NAK/VAL/END…, same seq)."""
+        seq = self.send(verb, *args)
+        replies = self.avr.replies
+        start = len(replies)
+        limit = round(timeout_s * 1000)
+        final = {"ACK", "NAK", "VAL", "END", "READY", "STAT"}
+        for _ in range(limit):
+            self._tick(held=not self.released if held is None else held)
+            got = [f for f in replies[start:] if f.seq == seq and f.verb in final]
+            if got:
+                return [f for f in replies[start:] if f.seq == seq]
+        raise PilError(f"no answer to {verb} within {timeout_s} s")
+
     # --- time -----------------------------------------------------------------------------
 
-    def _tick_ms(self, held: bool) -> None:
+    def _tick(self, held: bool) -> None:
         """One physics step of lock-step (or, with the bike held, of the board alone)."""
         plant = self.plant
-        board = self.board
-        board.step(self.cycles_per_step, encoder_count(plant.world.wheel_angle_rad, self._cpr))
+        dt = plant.dt
         if held:
-            self.held_s += plant.dt
-            self._hold_sensors()
+            self.held_s += dt
+            plant.hold_still(dt, self.lean0_deg)
+            self.avr.tick(plant.read(), dt)
         else:
-            pins = board.pins()
-            plant.command(pins.in1, pins.in2, pins.pwm)
+            c = self.avr.update(plant.read(), dt)
+            plant.command(c.in1, c.in2, c.pwm)
             plant.advance(1)
-        self._feed_sensors()
-        self._take_output()
-        work = board.work()
-        if work:
-            self.budget.control.extend(w for w, _, _ in work)
-            self.budget.protocol.extend(p for _, p, _ in work)
-            self.budget.link.extend(k for _, _, k in work)
-
-    def _hold_sensors(self) -> None:
-        """The bike held still by hand: each chip latches at its own rate."""
-        imu = self.plant.imu
-        t = self.held_s
-        lean = math.radians(self.lean0_deg)
-        if t + 1e-9 >= self._held_next[0]:
-            imu.sample_accel(lean, 0.0, 0.0)
-            self._held_next[0] += imu.accel_period_s
-        if t + 1e-9 >= self._held_next[1]:
-            imu.sample_gyro(0.0)
-            self._held_next[1] += imu.gyro_period_s
-        if t + 1e-9 >= self._held_next[2]:
-            imu.sample_mag(lean, 0.0)
-            self._held_next[2] += imu.mag_period_s
-
-    def _feed_sensors(self) -> None:
-        imu = self.plant.imu
-        a, g, m = self._last
-        if imu.accel is not a:
-            self.board.accel(*imu.accel)
-        if imu.gyro is not g:
-            self.board.gyro(*imu.gyro)
-        if imu.mag is not m:
-            self.board.mag(*imu.mag)
-        self._last = (imu.accel, imu.gyro, imu.mag)
 
     def boot(self) -> None:
         """From power-on to READY with the bike held still; the body released after."""
-        self._held_next = [0.0, 0.0, 0.0]
         self.held_s = 0.0
         self.released = False
-        banners = self.ready_banners
+        banners = self.avr.ready_banners
         for _ in range(round(BOOT_LIMIT_S * 1000)):
-            self._tick_ms(held=True)
-            if self.ready_banners > banners:
+            self._tick(held=True)
+            if self.avr.ready_banners > banners:
                 break
         else:
             raise PilError(f"no READY within {BOOT_LIMIT_S} s of emulated boot")
         self.boot_s = self.held_s
-        ready = [f for f in self.replies if f.verb == "READY"][-1]
+        ready = [f for f in self.avr.replies if f.verb == "READY"][-1]
         fields = dict(a.split("=", 1) for a in ready.args if "=" in a)
         if "proto" in fields:  # the version handshake the host makes before anything else
             answer = self.request("HELLO", fields["proto"], held=True)[-1]
@@ -296,17 +343,16 @@ class PilBike:
                 raise PilError(f"HELLO {fields['proto']}: {answer.body()}")
 
     def release(self) -> None:
-        """Let go of the bike: lock-step from here, the body's time from 0."""
-        self.budget = Budget()
+        """Let go of the bike: lock-step from here, the brain's clock at the body's."""
+        self.avr.budget = Budget()
         self.board.clear_work()  # what boot and the setup lines cost is not a period's
+        self.avr.t_s = self.plant.t_s
         self.released = True
 
     def power_cycle(self, release: bool = True) -> None:
         """Reset the AVR (the EEPROM keeps its bytes) and boot again, held still."""
         self.board.power_cycle()
-        self.parser = proto.LineParser()
-        self._seq = 0
-        self._last = (None, None, None)
+        self.avr.restart_link()
         self.boot()
         if release:
             self.release()
@@ -316,34 +362,32 @@ class PilBike:
         bridge pins at the end of each ms."""
         out = []
         for _ in range(ms):
-            self._tick_ms(held=True)
+            self._tick(held=True)
             out.append(self.board.pins())
         return out
 
     def jig(self, position: str, samples_s: float = 0.6) -> list[proto.Frame]:
         """The board held in one of the six jig positions while CAL ACC averages."""
         axis, angle = JIG_POSE[position]
-        imu = self.plant.imu
+        plant = self.plant
         seq = self.send("CAL", "ACC", position)
-        start = len(self.replies)
+        replies = self.avr.replies
+        start = len(replies)
         for ms in range(round(samples_s * 1000) + 2000):
             if ms % 5 == 0:
-                imu.at_rest(angle, axis)
-            self.board.step(self.cycles_per_step, self.board.encoder)
-            self._feed_sensors()
-            self._take_output()
-            done = [f for f in self.replies[start:] if f.seq == seq and f.verb in ("ACK", "NAK")]
+                plant.imu.at_rest(angle, axis)
+            self.avr.tick(plant.read(), plant.dt)
+            done = [f for f in replies[start:] if f.seq == seq and f.verb in ("ACK", "NAK")]
             if done:
                 return done
         raise PilError(f"no answer to CAL ACC {position}")
 
-    # --- the SimBike interface ------------------------------------------------------------
+    # --- stepped as a SimBike -------------------------------------------------------------
 
     def step(self) -> None:
         """One control period (5 ms) of lock-step."""
         t0 = time.perf_counter()
-        for _ in range(self.steps_per_control):
-            self._tick_ms(held=False)
+        super().step()
         self._wall += time.perf_counter() - t0
         self._sim += self.dt_control
 
@@ -351,25 +395,6 @@ class PilBike:
     def speed(self) -> float:
         """Simulated seconds per wall second, over the steps so far."""
         return self._sim / self._wall if self._wall else 0.0
-
-    def row(self) -> Row:
-        """The period just run: the body's truth beside what the firmware reported (its
-        latest TEL line: lean, wheel speed, torque, armed). The gravity-only lean is not
-        on the wire (NaN)."""
-        s = self.plant.state()
-        t = self.tel
-        push_n = self.plant.world.take_pushed_ns() / self.dt_control
-        deg = 180.0 / math.pi
-        return Row(
-            t_s=s.t_s, lean_deg=s.lean_rad * deg, lean_est_deg=t.lean_deg,
-            gravity_lean_deg=math.nan, lean_rate_deg_s=s.lean_rate_rad_s * deg,
-            wheel_speed_rad_s=s.wheel_speed_rad_s, wheel_speed_est_rad_s=t.wheel_rad_s,
-            wheel_angle_rad=s.wheel_angle_rad, pwm_duty=s.pwm, in1=s.in1, in2=s.in2,
-            motor_current_a=s.motor_current_a, motor_torque_nm=s.motor_torque_nm,
-            torque_demand_nm=t.torque_nm, current_limited=int(s.current_limited),
-            push_force_n=push_n, armed=int(t.armed), fallen=int(s.fallen),
-            watchdog=int(any(e.endswith("WDT") for _, e in self.events[-1:])),
-        )
 
     def close(self) -> None:
         self.board.close()

@@ -139,7 +139,7 @@ def test_the_light_wheel_rule_holds_the_simulated_wheel_to_its_motor():
     from app.core.simbike import SimBike
 
     def fastest_wheel(params: LabParams) -> float:
-        bike = SimBike(params, seed=0, lean_deg=5.0)
+        bike = SimBike.from_params(params, seed=0, lean_deg=5.0)
         fastest = 0.0
         for _ in range(200):  # 1 s of control periods
             bike.step()

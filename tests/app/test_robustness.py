@@ -44,7 +44,7 @@ def parameter_sets(draw) -> LabParams:
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(params=parameter_sets(), lean=st.floats(-30, 30), push=st.floats(-1, 1))
 def test_any_accepted_parameter_set_simulates_without_nan(params, lean, push):
-    bike = SimBike(params, seed=0, lean_deg=lean)
+    bike = SimBike.from_params(params, seed=0, lean_deg=lean)
     summary = run(bike, 0.5, pushes=[(0.1, push)])
     s = bike.plant.state()
     for value in (s.lean_rad, s.lean_rate_rad_s, s.wheel_speed_rad_s, s.motor_current_a,

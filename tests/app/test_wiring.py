@@ -19,7 +19,7 @@ def params(*assignments: str) -> LabParams:
 def test_default_controller_stands_60_s_over_ten_seeds_with_a_crooked_imu():
     p = params("bike.imu_offset_deg=1")
     for seed in range(10):
-        s = run(SimBike(p, seed=seed), 60.0)
+        s = run(SimBike.from_params(p, seed=seed), 60.0)
         assert not s.fell, f"seed {seed} fell at {s.fall_time_s} s"
         assert s.max_abs_lean_deg < 3.0, seed
         # A finite, bounded wheel speed: well below no-load (≈138 rad/s).
@@ -28,7 +28,7 @@ def test_default_controller_stands_60_s_over_ten_seeds_with_a_crooked_imu():
 
 @pytest.mark.parametrize("impulse_ns", [0.05, -0.05])  # over half the physical limit
 def test_default_controller_recovers_from_a_push_and_settles(impulse_ns):
-    s = run(SimBike(params("bike.imu_offset_deg=1"), seed=3), 6.0, pushes=[(2.0, impulse_ns)])
+    s = run(SimBike.from_params(params("bike.imu_offset_deg=1"), seed=3), 6.0, pushes=[(2.0, impulse_ns)])
     assert not s.fell
     assert s.max_abs_lean_deg > 1.0  # the push really moved it
     assert s.settle_time_s is not None and s.settle_time_s < 2.0
@@ -37,7 +37,7 @@ def test_default_controller_recovers_from_a_push_and_settles(impulse_ns):
 
 def test_angle_only_pid_lets_the_wheel_run_away_and_falls():
     records: list[Row] = []
-    s = run(SimBike(params("controller.kind=pid", "bike.imu_offset_deg=1"), seed=0), 15.0,
+    s = run(SimBike.from_params(params("controller.kind=pid", "bike.imu_offset_deg=1"), seed=0), 15.0,
             on_record=records.append)
     assert s.fell and s.fall_time_s < 10.0
     # The wheel climbed toward its no-load speed before the fall: no torque was left.
@@ -48,19 +48,20 @@ def test_angle_only_pid_lets_the_wheel_run_away_and_falls():
 
 def test_seed_controller_runs_but_cannot_hold_the_bike():
     records: list[Row] = []
-    s = run(SimBike(params("controller.kind=seed"), seed=0, lean_deg=2.0), 5.0, on_record=records.append)
+    s = run(SimBike.from_params(params("controller.kind=seed"), seed=0, lean_deg=2.0), 5.0,
+            on_record=records.append)
     assert any(r.pwm_duty > 0 for r in records)  # it did drive the motor
     assert s.fell
 
 
 def test_controller_off_falls_like_a_stick():
-    s = run(SimBike(params("controller.kind=off"), seed=0, lean_deg=2.0), 3.0)
+    s = run(SimBike.from_params(params("controller.kind=off"), seed=0, lean_deg=2.0), 3.0)
     assert s.fell and s.fall_time_s < 1.0
 
 
 def trajectory(p: LabParams, seed: int, seconds: float = 3.0) -> list[tuple]:
     out: list[tuple] = []
-    run(SimBike(p, seed=seed, lean_deg=2.0), seconds, pushes=[(1.0, 0.03)],
+    run(SimBike.from_params(p, seed=seed, lean_deg=2.0), seconds, pushes=[(1.0, 0.03)],
         on_record=lambda r: out.append(r.values()))
     return out
 

@@ -140,8 +140,8 @@ def test_bridge_command_refuses_a_fractional_or_nan_duty(pwm):
 @given(torque=st.floats(-1.0, 1.0), speed=st.floats(-150.0, 150.0), limit=st.floats(10.0, 100.0))
 def test_driver_command_is_valid_and_points_the_way_of_the_voltage(torque, speed, limit):
     driver = TorqueDriver(MOTOR, limit)
-    driver.command(torque, speed)
-    cmd = driver.command(torque, speed)  # at a steady wheel speed
+    for _ in range(80):  # until the look-ahead has settled on the steady wheel speed
+        cmd = driver.command(torque, speed)
     assert cmd.pwm <= round(PWM_MAX * limit / 100) + 1
     lim = MOTOR.k_t_nm_a * MOTOR.current_limit_a
     held = max(-lim, min(lim, torque))  # a demand past the current limit is held at it
@@ -161,8 +161,8 @@ def test_driver_command_is_valid_and_points_the_way_of_the_voltage(torque, speed
 def test_driver_delivers_the_asked_torque_below_the_limits():
     driver = TorqueDriver(MOTOR, 100.0)
     speed = 30.0
-    driver.command(0.05, speed)
-    cmd = driver.command(0.05, speed)  # at a steady wheel speed
+    for _ in range(80):  # until the look-ahead has settled on the steady wheel speed
+        cmd = driver.command(0.05, speed)
     volts = cmd.pwm / PWM_MAX * MOTOR.supply_v
     torque = MOTOR.k_t_nm_a * (volts - MOTOR.k_e_v_s_rad * speed) / MOTOR.resistance_ohm
     assert torque == pytest.approx(0.05, abs=MOTOR.k_t_nm_a * MOTOR.supply_v / PWM_MAX / MOTOR.resistance_ohm)
@@ -197,7 +197,7 @@ def test_the_tilt_cutoff_brakes_or_coasts_as_the_stop_mode_says():
 
     for mode, expected in (("coast", (0, 0, 0)), ("brake", (0, 0, 255))):
         p = with_assignments(LabParams(), [f"firmware.stop_mode={mode}", "controller.kind=off"])
-        bike = SimBike(p, seed=0, lean_deg=28.0)  # past the 25° cut-off
+        bike = SimBike.from_params(p, seed=0, lean_deg=28.0)  # past the 25° cut-off
         bike.step()
         cmd = bike.brain.command
         assert not bike.brain.armed

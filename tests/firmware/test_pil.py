@@ -127,7 +127,7 @@ def test_largest_recoverable_push_is_within_10_percent_of_the_python_brains():
     params = LabParams()
     j_lim = params.derived()["pivot_inertia_kgm2"] * params.derived()["recovery_limit_rad_s"] \
         / params.bike.wheel_axle_height_m
-    python = _largest(lambda: SimBike(params, seed=2), 0.3 * j_lim, 1.1 * j_lim, 8)
+    python = _largest(lambda: SimBike.from_params(params, seed=2), 0.3 * j_lim, 1.1 * j_lim, 8)
     flashed = _largest(lambda: pil.PilBike(params, seed=2, telemetry_hz=0),
                        0.8 * python, 1.2 * python, 4)
     assert flashed == pytest.approx(python, rel=0.10), (flashed, python, j_lim)

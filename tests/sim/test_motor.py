@@ -131,7 +131,7 @@ def test_stall_current_is_not_clamped_and_is_flagged_over_the_peak_rating():
     out = motor_torque(1, 0, 255, 0.0, m)
     assert out.current_a == pytest.approx(m.supply_v / m.resistance_ohm)
     assert out.current_a > L298_PEAK_A
-    assert out.current_limited  # over the L298's 3 A peak
+    assert out.over_rating  # over the L298's 3 A peak
     assert out.torque_nm == pytest.approx(m.k_t_nm_a * m.supply_v / m.resistance_ohm)
 
 
@@ -139,7 +139,7 @@ def test_braking_a_fast_wheel_shorts_more_than_the_rating():
     m = MotorParams()
     out = motor_torque(1, 1, 255, 120.0, m)
     assert out.current_a == pytest.approx(-m.k_e_v_s_rad * 120.0 / m.resistance_ohm)
-    assert abs(out.current_a) > L298_PEAK_A and out.current_limited
+    assert abs(out.current_a) > L298_PEAK_A and out.over_rating
 
 
 def _hold(model: MotorModel, pwm: int, seconds: float, dt: float = 1e-3) -> bool:
@@ -180,4 +180,4 @@ def test_current_is_what_duty_supply_back_emf_and_r_make_it(in1, in2, pwm, speed
         v = d * m.supply_v * (1 if in1 else -1)
         expected = (v - m.k_e_v_s_rad * speed) / m.resistance_ohm
     assert out.current_a == pytest.approx(expected, abs=1e-12)
-    assert out.current_limited == (abs(expected) > L298_PEAK_A)
+    assert out.over_rating == (abs(expected) > L298_PEAK_A)

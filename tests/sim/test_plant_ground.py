@@ -32,7 +32,7 @@ def test_a_light_wheel_driven_hard_leaves_the_bike_on_the_ground():
     tree = merge(LabParams().model_dump(), LIGHT_WHEEL)
     sections = {name: type(getattr(LabParams(), name)).model_validate(tree[name]) for name in tree}
     p = LabParams.model_construct(**sections)
-    bike = SimBike(p, seed=0, lean_deg=20.4)
+    bike = SimBike.from_params(p, seed=0, lean_deg=20.4)
     fall = p.bike.fall_lean_deg + GROUND_SLOP_DEG
     for i in range(int(2 * p.controller.rate_hz)):
         if i == 5:
@@ -42,4 +42,4 @@ def test_a_light_wheel_driven_hard_leaves_the_bike_on_the_ground():
         assert math.isfinite(row.lean_deg) and abs(row.lean_deg) <= fall + 1e-6, (i, row.lean_deg)
         assert math.isfinite(row.lean_rate_deg_s) and math.isfinite(row.motor_current_a)
     bike.plant.reset(0.0)  # and it stands up again
-    assert bike.plant.world.lean_rad == 0.0 and not bike.plant.world.fallen
+    assert bike.plant.lean_rad == 0.0 and not bike.plant.fallen

@@ -56,7 +56,7 @@ def calibration_for(case: dict, bike: SimBike) -> Calibration:
 
 def run_case(case: dict) -> dict:
     lab = lab_for(case["params"], case.get("body"))
-    bike = SimBike(lab, seed=7, lean_deg=case["lean_deg"])
+    bike = SimBike.from_params(lab, seed=7, lean_deg=case["lean_deg"])
     cal = calibration_for(case, bike)
     brain = Brain(brain_config(lab, cal))
     dt = 1.0 / lab.controller.rate_hz
