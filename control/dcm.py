@@ -94,7 +94,8 @@ class Dcm:
         self.i, self.j, self.k = i, cross(k, i), k
         self._started = True
 
-    def update(self, accel_g, gyro_rad_s, mag, dt: float) -> float:
+    def update(self, accel_g: Sequence[float], gyro_rad_s: Sequence[float],
+               mag: Sequence[float] | None, dt: float) -> float:
         accel = self.lowpass.update(accel_g)
         if not self._started:
             self._start(accel)

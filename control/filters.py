@@ -85,7 +85,8 @@ class GravityAngle:
         self.lowpass = LowPass3(lowpass_alpha)
         self.lean_rad = 0.0
 
-    def update(self, accel_g, gyro_rad_s, mag, dt: float) -> float:
+    def update(self, accel_g: Sequence[float], gyro_rad_s: Sequence[float],
+               mag: Sequence[float] | None, dt: float) -> float:
         self.lean_rad = gravity_angle(self.lowpass.update(accel_g))
         return self.lean_rad
 
@@ -96,7 +97,8 @@ class GyroIntegrator:
     def __init__(self) -> None:
         self.lean_rad: float | None = None
 
-    def update(self, accel_g, gyro_rad_s, mag, dt: float) -> float:
+    def update(self, accel_g: Sequence[float], gyro_rad_s: Sequence[float],
+               mag: Sequence[float] | None, dt: float) -> float:
         if self.lean_rad is None:
             self.lean_rad = gravity_angle(accel_g)
         else:
@@ -119,7 +121,8 @@ class Complementary:
         """α·dt/(1 − α): how long the gyro is trusted before gravity wins."""
         return self.alpha * dt / (1.0 - self.alpha)
 
-    def update(self, accel_g, gyro_rad_s, mag, dt: float) -> float:
+    def update(self, accel_g: Sequence[float], gyro_rad_s: Sequence[float],
+               mag: Sequence[float] | None, dt: float) -> float:
         accel = self.lowpass.update(accel_g)
         acc_angle = gravity_angle(accel)
         if self.lean_rad is None:

@@ -32,7 +32,9 @@ Randomness
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -90,7 +92,7 @@ def _scaled(nominal: float, gain: Vec3) -> Vec3:
     return (nominal * gain[0], nominal * gain[1], nominal * gain[2])
 
 
-def _per_axis(f, section) -> Vec3:
+def _per_axis(f: Callable[[float], float], section: Any) -> Vec3:
     return (f(section.x), f(section.y), f(section.z))
 
 
@@ -137,6 +139,11 @@ class _Noise:
         self._i = i + 3
         b = self._buf
         return b[i], b[i + 1], b[i + 2]
+
+
+def _triple(values: Iterable[int]) -> tuple[int, int, int]:
+    x, y, z = values
+    return x, y, z
 
 
 def _clip(value: float, lo: int, hi: int) -> int:
@@ -222,7 +229,7 @@ class Gy80:
         x = round(bx + bi[0] + sd * n[0])
         y = round(by + bi[1] + sd * n[1])
         z = round(bz + bi[2] + sd * n[2])
-        self.mag = tuple(v if MAG_MIN <= v <= MAG_MAX else MAG_OVERFLOW for v in (x, z, y))
+        self.mag = _triple(v if MAG_MIN <= v <= MAG_MAX else MAG_OVERFLOW for v in (x, z, y))
 
     def held_accel(self, force_m_s2: tuple[float, float, float]) -> tuple[int, int, int]:
         """One accelerometer reading (counts, with noise) of the board held still so that it
@@ -230,7 +237,7 @@ class Gy80:
         Latches nothing."""
         n = self._noise.next3()
         sc, bi, sd = self._a_scale, self._a_bias, self._a_noise
-        return tuple(  # type: ignore[return-value]
+        return _triple(
             _clip(force_m_s2[k] * sc[k] + bi[k] + sd * n[k], ACCEL_MIN, ACCEL_MAX)
             for k in range(3))
 
@@ -250,7 +257,7 @@ class Gy80:
             raise ValueError("axis must be 'x' or 'y'")
         n = self._noise.next3()
         sc, bi, sd = self._a_scale, self._a_bias, self._a_noise
-        self.accel = tuple(
+        self.accel = _triple(
             _clip(f[k] * sc[k] + bi[k] + sd * n[k], ACCEL_MIN, ACCEL_MAX) for k in range(3)
         )
         self.sample_gyro(0.0)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import Any
 
 import numpy as np
 
@@ -65,7 +66,7 @@ class CalibrationRun:
         return Calibration(self.accel_sensitivity, self.accel_bias, self.gyro_bias,
                            source="six-position")
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         return asdict(self)
 
 
@@ -123,7 +124,7 @@ class StepResponse:
     error_document: float
     follows: str  # "consistent" or "document": the formula the simulation matches
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         return asdict(self)
 
 

@@ -14,12 +14,13 @@ from __future__ import annotations
 import functools
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any, get_args
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic.fields import FieldInfo as PydanticFieldInfo
 
 from control.params import ControllerParams, EstimatorParams, FirmwareParams, SafetyParams
 from control.safety import REARM_RULE, rearm_within_cutoff
@@ -98,7 +99,7 @@ class FieldInfo:
     kinds: tuple[str, ...] = ()  # acts only under these values of its section's kind; () always
 
 
-def _bounds(info) -> tuple[float | None, float | None]:
+def _bounds(info: PydanticFieldInfo) -> tuple[float | None, float | None]:
     lo = hi = None
     for m in info.metadata:
         lo = getattr(m, "ge", lo) if getattr(m, "ge", None) is not None else lo
@@ -117,7 +118,8 @@ def fields(model: type[BaseModel] = LabParams, prefix: str = "",
     for name, info in model.model_fields.items():
         dotted = f"{prefix}{name}"
         ann = info.annotation
-        extra = info.json_schema_extra if isinstance(info.json_schema_extra, dict) else {}
+        extra: dict[str, Any] = (info.json_schema_extra if isinstance(info.json_schema_extra, dict)
+                                 else {})
         if isinstance(ann, type) and issubclass(ann, BaseModel):
             out.extend(fields(ann, dotted + ".", str(extra.get("group", group))))
             continue
@@ -211,7 +213,7 @@ def _error_list(exc: ValidationError) -> list[dict[str, Any]]:
     return describe_errors(exc.errors())
 
 
-def describe_errors(errors: list[dict[str, Any]], skip: int = 0) -> list[dict[str, Any]]:
+def describe_errors(errors: Sequence[Mapping[str, Any]], skip: int = 0) -> list[dict[str, Any]]:
     """pydantic's error dicts, named by dotted field with its bounds, without the input.
 
     ``skip`` drops leading location parts (FastAPI puts "body" first).

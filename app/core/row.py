@@ -16,6 +16,7 @@ import math
 import operator
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, fields
+from typing import Any
 
 NAN = math.nan
 
@@ -44,7 +45,7 @@ class Row:
     fallen: int  # 1 once the frame touched the ground
     watchdog: int  # 1 while the robot's watchdog holds the wheel stopped
 
-    def values(self) -> tuple:
+    def values(self) -> tuple[float, ...]:
         """The fields in column order."""
         return _getter(self)
 
@@ -55,16 +56,18 @@ class Row:
         wrong = sorted(set(known) - set(FIELDS))
         if wrong:
             raise TypeError(f"not a Row field: {', '.join(wrong)}")
-        return cls(*(known.get(name, 0 if integral else NAN)
-                     for name, integral in zip(FIELDS, INTEGRAL, strict=True)))
+        values: list[Any] = [known.get(name, 0 if integral else NAN)
+                             for name, integral in zip(FIELDS, INTEGRAL, strict=True)]
+        return cls(*values)
 
     @classmethod
     def of(cls, values: Sequence[float]) -> Row:
         """A row from values in column order (e.g. one line of the telemetry ring)."""
         if len(values) != WIDTH:
             raise ValueError(f"a row has {WIDTH} values, not {len(values)}")
-        return cls(*(_as_int(v) if integral else float(v)
-                     for v, integral in zip(values, INTEGRAL, strict=True)))
+        columns: list[Any] = [_as_int(v) if integral else float(v)
+                              for v, integral in zip(values, INTEGRAL, strict=True)]
+        return cls(*columns)
 
 
 FIELDS: tuple[str, ...] = tuple(f.name for f in fields(Row))
