@@ -7,6 +7,8 @@ namespace bikelab {
 static const float kPi = 3.14159265358979f;
 static const float kGyroRadPerDigit = 0.00875f * kPi / 180.0f;  // L3G4200D at 250 dps
 static const float kAccelLsbPerG = 256.0f;                       // ADXL345 full resolution
+static const float kDriveAlpha = 0.2f;    // control/driver.py ACCEL_ALPHA
+static const float kMarginCounts = 1.5f;  // control/driver.py MARGIN_COUNTS
 
 void Calibration::set_nominal() {
   for (uint8_t i = 0; i < 3; ++i) {
@@ -91,7 +93,7 @@ void Brain::reset() {
   wheel_lp_.reset();
   have_lean_ = have_count_ = false;
   prev_count_ = 0;
-  drive_prev_speed_ = 0.0f;
+  drive_prev_speed_ = drive_change_ = 0.0f;
   for (uint8_t i = 0; i < N_INV; ++i) inv_[i].reset();
   lean_rad = lean_rate_rad_s = wheel_speed_rad_s = torque_nm = 0.0f;
   accel_g[0] = accel_g[1] = 0.0f;
@@ -138,20 +140,23 @@ float Brain::estimate(const float* acc_in, const float* gyro, float dt) {
   return predicted;
 }
 
-BridgeCommand Brain::drive(float torque, float wheel_speed) {
+BridgeCommand Brain::drive(float torque, float wheel_speed, float speed_step) {
   float kt = v_[P_MOTOR_K_T_NM_A], ke = v_[P_MOTOR_K_E_V_S_RAD], r = v_[P_MOTOR_RESISTANCE_OHM];
   float supply = v_[P_MOTOR_BATTERY_V] - v_[P_MOTOR_L298_DROP_V];
   if (supply < 0.0f) supply = 0.0f;
-  // The L298 has no current limit: the torque is clamped to ±k_t·I_max, so the voltage
-  // stays within I_max·R of the wheel's back-EMF, |V − k_e·ω| ≤ I_max·R, in drive and in
-  // brake, ω being the last period's encoder speed extrapolated over the period to come
+  // The L298 has no current limit: the voltage stays within I_max·R, less a margin of
+  // kMarginCounts encoder counts per period of back-EMF, of the back-EMF at the speed
+  // expected over the period to come (the last period's encoder speed plus its change per
+  // period, low-passed), |V − k_e·ω| ≤ I_max·R − k_e·δ, in drive and in brake
   // (control/driver.py).
-  float lim = kt * v_[P_MOTOR_CURRENT_LIMIT_A];
-  if (torque > lim) torque = lim;
-  if (torque < -lim) torque = -lim;
-  float ahead = 2.0f * wheel_speed - drive_prev_speed_;
+  drive_change_ += kDriveAlpha * ((wheel_speed - drive_prev_speed_) - drive_change_);
   drive_prev_speed_ = wheel_speed;
-  float volts = torque * r * inv_[INV_KT].of(kt) + ke * ahead;
+  float bound = v_[P_MOTOR_CURRENT_LIMIT_A] * r - ke * kMarginCounts * speed_step;
+  if (bound < 0.0f) bound = 0.0f;
+  float over = torque * r * inv_[INV_KT].of(kt);
+  if (over > bound) over = bound;
+  if (over < -bound) over = -bound;
+  float volts = over + ke * (wheel_speed + drive_change_);
   float max_duty = inv_[MAX_DUTY].div(v_[P_CONTROLLER_OUTPUT_LIMIT_PCT], 100.0f);
   float duty = supply > 0.0f ? fabsf(volts) * inv_[INV_SUPPLY].of(supply) : 0.0f;
   if (duty > max_duty) duty = max_duty;
@@ -174,9 +179,11 @@ BridgeCommand Brain::update(const RawSample& s, float dt) {
   lean_rate_rad_s = gyro[0];
 
   float raw_speed = 0.0f;
+  // One count per period (rad/s): the speed estimate's step, the current bound's margin unit.
+  float speed_step = (2.0f * kPi) * inv_[INV_CPR_DT].of(v_[P_SENSORS_ENCODER_COUNTS_PER_REV] * dt);
   if (have_count_) {
     int32_t delta = (int32_t)((uint32_t)s.encoder - (uint32_t)prev_count_);
-    raw_speed = (float)delta * (2.0f * kPi) * inv_[INV_CPR_DT].of(v_[P_SENSORS_ENCODER_COUNTS_PER_REV] * dt);
+    raw_speed = (float)delta * speed_step;
   }
   prev_count_ = s.encoder;
   have_count_ = true;
@@ -209,7 +216,7 @@ BridgeCommand Brain::update(const RawSample& s, float dt) {
     float ff = kind == CONTROLLER_KIND_PID_WHEEL ? v_[P_CONTROLLER_KW_NM_S_RAD] * wheel_speed_rad_s : 0.0f;
     float tau = pid_.update(lean_rad, lean_rate_rad_s, ff, dt, v_, lim);
     torque_nm = tau;
-    command = drive(tau, raw_speed);  // the bound works from the unfiltered speed
+    command = drive(tau, raw_speed, speed_step);  // the bound works from the unfiltered speed
   }
   return command;
 }

@@ -87,13 +87,14 @@ class Brain {
   BridgeCommand command;
 
  private:
-  BridgeCommand drive(float torque_nm, float wheel_speed);
+  BridgeCommand drive(float torque_nm, float wheel_speed, float speed_step);
   float estimate(const float* accel, const float* gyro, float dt);
   const float* v_;
   LowPass lp_[3], wheel_lp_;
   bool have_lean_, have_count_;
   int32_t prev_count_;
   float drive_prev_speed_;  // the speed drive() was last given
+  float drive_change_;      // its change per period, low-passed
   enum { INV_SENS = 0, INV_KT = 3, INV_SUPPLY = 4, INV_CPR_DT = 5, MAX_DUTY = 6, N_INV = 7 };
   // 1/sensitivity x, y, z; 1/k_t; 1/supply; 1/(counts_per_rev·dt); output_limit_pct / 100
   Recip inv_[N_INV];
