@@ -2,7 +2,7 @@
 """The two commands of Bike Lab's quick start, each doing its own set-up.
 
     python3 dev.py serve [bikelab serve options]   start the dashboard
-    python3 dev.py test  [pytest options]          run the whole test suite
+    python3 dev.py test  [pytest options]          ruff, mypy, then the whole test suite
 
 Both create ./.venv on first use and install the project into it (again whenever
 pyproject.toml changes). ``test`` also installs, with apt-get when run as root, the Debian
@@ -84,6 +84,8 @@ def main(argv: list[str]) -> int:
     ensure_debian_packages()
     say("ruff check")
     run([str(BIN / "ruff"), "check", "."], cwd=ROOT)
+    say("mypy")  # what it checks, and how strictly: pyproject.toml's [tool.mypy]
+    run([str(BIN / "mypy")], cwd=ROOT)
     say("pytest")
     return subprocess.call([str(PY), "-m", "pytest", *rest], cwd=ROOT)
 

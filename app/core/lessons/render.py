@@ -16,7 +16,7 @@ def render(text: str) -> str:
 
     maths: list[str] = []
 
-    def keep(m: re.Match) -> str:
+    def keep(m: re.Match[str]) -> str:
         display = m.group(1) is not None
         src = (m.group(1) or m.group(2)).strip()
         try:
