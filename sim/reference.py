@@ -30,6 +30,8 @@ Linear models, all derived from ``dynamics`` by complex-step differentiation at 
     | ``linear_model_voltage``| ẋ = A_v·x + B_v·V through ``motor_torque``             |
     | ``discrete_linear_model``| x⁺ = Φ·x + Γ·u and the wheel's turn Δφ = E·x + F·u over |
     |                        | a period with u held (zero-order hold, scipy's expm)    |
+    | ``accel_lean_model``   | the lean the accelerometer's gravity angle shows,       |
+    |                        | θ − (h/g)·θ̈ (sim/imu.py's f_y/f_z at small angles)      |
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ import numpy as np
 from scipy.integrate import quad, solve_ivp
 from scipy.linalg import expm
 
-from sim.params import BikeParams, MotorParams
+from sim.params import G_M_S2, BikeParams, MotorParams
 
 UPRIGHT = np.zeros(3)
 _STEP = 1e-20  # the complex step: f(x + i·h)'s imaginary part over h is ∂f (no cancellation)
@@ -106,17 +108,17 @@ def motor_torque(x, volts, params: PlantParams) -> float:
 
 
 def jacobians(f: Callable, x0, u0: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """∂f/∂x (n, n) and ∂f/∂u (n, 1) of a complex-safe f(x, u) at (x0, u0), by complex
-    steps."""
+    """∂f/∂x (m, n) and ∂f/∂u (m, 1) of a complex-safe f(x, u) → (m,) at (x0, u0), by
+    complex steps."""
     x0 = np.asarray(x0, dtype=float)
     n = len(x0)
-    jx = np.empty((n, n))
+    cols = []
     for k in range(n):
         dx = np.zeros(n, dtype=complex)
         dx[k] = 1j * _STEP
-        jx[:, k] = np.imag(f(x0 + dx, u0)) / _STEP
-    ju = (np.imag(f(x0.astype(complex), u0 + 1j * _STEP)) / _STEP).reshape(n, 1)
-    return jx, ju
+        cols.append(np.imag(f(x0 + dx, u0)) / _STEP)
+    ju = np.imag(np.asarray(f(x0.astype(complex), u0 + 1j * _STEP))) / _STEP
+    return np.column_stack(cols), ju.reshape(-1, 1)
 
 
 def linear_model(params: PlantParams | BikeParams) -> tuple[np.ndarray, np.ndarray]:
@@ -153,6 +155,22 @@ def discrete_linear_model(params: PlantParams | BikeParams, motor: MotorParams |
     m[3, 2] = 1.0
     e = expm(m * dt)
     return e[:3, :3], e[:3, 4:5], e[3:4, :3], e[3:4, 4:5]
+
+
+def accel_lean_model(params: PlantParams | BikeParams, imu_height_m: float
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """C, D of the accelerometer's gravity angle atan2(f_y, f_z) ≈ C·x + D·u about upright,
+    for a board at ``imu_height_m`` on the frame: its specific force along y is
+    g·sin θ − h·θ̈ (sim/imu.py), so it reads θ − (h/g)·θ̈, with θ̈ from ``dynamics`` (the
+    mounting offset is a constant and drops out)."""
+    p = as_plant(params)
+    if imu_height_m < 0:
+        raise ValueError(f"imu_height_m must be >= 0, got {imu_height_m}")
+
+    def reading(x, u):
+        return np.array([x[0] - imu_height_m / G_M_S2 * dynamics(0.0, x, u, p)[1]])
+
+    return jacobians(reading, UPRIGHT)
 
 
 def simulate(

@@ -1,8 +1,14 @@
 """The closed loop of one parameter set: poles, root locus and the lowest stable Kp.
 
-Wiring only: the body's discrete model comes from sim/reference.py, the law and the
-analysis from control/analysis.py; this module builds both from a ``LabParams`` at the
-control rate and caches what a panel asks for at every change of a slider.
+Wiring only: the body's discrete model and the accelerometer's reading come from
+sim/reference.py, the law, the estimator and the analysis from control/analysis.py; this
+module builds them from a ``LabParams`` at the control rate and caches what a panel asks
+for at every change of a slider.
+
+The loop analysed is the brain's: the law acts on the estimator's lean (the complementary
+filter, the gravity angle or the gyro's integral, with the accelerometer's low-pass and
+its reading of the lean's acceleration at the IMU's height), not on the true lean. The
+``dcm`` estimator has no linear form here: its loop is analysed on the true lean.
 """
 
 from __future__ import annotations
@@ -15,18 +21,28 @@ import numpy as np
 from app.core.params import LabParams, apply_patch, fields
 from app.core.simbike import lqr_gains
 from control import analysis
-from control.analysis import DiscretePlant, Law
-from sim.reference import discrete_linear_model
+from control.analysis import TRUE_LEAN, DiscretePlant, Estimator, Law
+from sim.reference import PlantParams, accel_lean_model, discrete_linear_model
 
 DEFAULT_KP_MAX = 10.0  # N·m/rad, when the schema gives Kp no upper bound
 
 
 @functools.lru_cache(maxsize=32)
 def plant(p: LabParams) -> DiscretePlant:
-    """The body's zero-order-hold model at the control rate."""
+    """The body's zero-order-hold model at the control rate, with its accelerometer."""
     dt = 1.0 / p.controller.rate_hz
-    phi, gam, e, f = discrete_linear_model(p.bike, p.motor, dt)
-    return DiscretePlant(phi, gam, e, f, dt)
+    body = PlantParams.of(p.bike, p.motor)
+    phi, gam, e, f = discrete_linear_model(body, dt=dt)
+    c_a, d_a = accel_lean_model(body, p.bike.imu_height_m)
+    return DiscretePlant(phi, gam, e, f, dt, c_a, d_a)
+
+
+def estimator(p: LabParams) -> Estimator:
+    """The brain's lean estimator, linearised (``dcm``: the true lean)."""
+    e = p.estimator
+    if e.kind == "dcm":
+        return TRUE_LEAN
+    return Estimator(e.kind, e.complementary_alpha, e.accel_lowpass_alpha)
 
 
 @functools.lru_cache(maxsize=32)
@@ -50,17 +66,17 @@ def kp_ceiling() -> float:
 def closed_loop_matrix(p: LabParams, kp: float | None = None) -> np.ndarray:
     """The discrete closed loop about upright (control/analysis.py's state); ``kp``
     replaces the lean gain (the LQR's k_lean for ``lqr``)."""
-    return analysis.closed_loop_matrix(plant(p), _law(p, kp))
+    return analysis.closed_loop_matrix(plant(p), _law(p, kp), estimator(p))
 
 
 def closed_loop_poles(p: LabParams, kp: float | None = None) -> np.ndarray:
     """Eigenvalues z of ``closed_loop_matrix``; stable when every |z| < 1."""
-    return analysis.closed_loop_poles(plant(p), _law(p, kp))
+    return analysis.closed_loop_poles(plant(p), _law(p, kp), estimator(p))
 
 
 def stable(p: LabParams, kp: float | None = None) -> bool:
     """All closed-loop poles inside the unit circle (a wheel left free counts: |z| ≤ 1)."""
-    return analysis.stable(plant(p), _law(p, kp))
+    return analysis.stable(plant(p), _law(p, kp), estimator(p))
 
 
 def root_locus(p: LabParams, kp_max: float | None = None, count: int = 200
@@ -68,7 +84,7 @@ def root_locus(p: LabParams, kp_max: float | None = None, count: int = 200
     """(kp values, poles (count, n)) as the lean gain goes from 0 to ``kp_max`` (by
     default the Kp slider's upper end)."""
     hi = kp_max if kp_max is not None else kp_ceiling()
-    return analysis.root_locus(plant(p), law(p), hi, count)
+    return analysis.root_locus(plant(p), law(p), hi, count, estimator(p))
 
 
 def min_kp(p: LabParams, kp_max: float | None = None) -> float:
@@ -90,7 +106,8 @@ def _min_kp(p: LabParams, hi: float | None) -> float:
         # Nothing holds the wheel: its speed is a free mode at z ≈ 1 (it runs away, slowly
         # unstable through the bearing drag). The bound is the lean loop's, drag aside.
         p = apply_patch(p, {"motor": {"viscous_friction_nm_s_rad": 0.0}})
-    return analysis.min_kp(plant(p), law(p), hi if hi is not None else kp_ceiling())
+    return analysis.min_kp(plant(p), law(p), hi if hi is not None else kp_ceiling(),
+                           estimator(p))
 
 
 def _kp_info():

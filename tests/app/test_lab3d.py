@@ -345,7 +345,7 @@ def _kp_marks(probe: Probe, uuid: str):
 
 
 def test_the_kp_mark_shows_the_bound_of_the_controller_in_force(rig: Rig):
-    """pid_wheel's least Kp (≈0.70 with its Kd and Kw) is more than m·g·l (0.63): the mark,
+    """pid_wheel's least Kp (≈0.69 with its Kd and Kw) is more than m·g·l (0.63): the mark,
     its label and the note follow the controller and its gains; off and seed get no mark."""
     probe = Probe(rig.port)
     session = rig.sessions[0]

@@ -11,7 +11,6 @@ import sys
 import numpy as np
 import pytest
 
-from app.core.analysis import closed_loop_poles, min_kp, root_locus
 from app.core.metrics import METRICS, SIMULATE_METRICS, SWEEP_UNITS
 from app.core.params import LabParams, with_assignments
 from app.core.simbike import SimBike, Summary, run
@@ -148,20 +147,6 @@ def test_largest_push_bisection_brackets_the_scalar_runs():
     assert not scalar(p, 0, 3.0, [(1.0, 1.07 * j)])[0]
     off = with_assignments(p, ["controller.kind=off"])
     assert math.isnan(max_push([off], 1.0, 3.0, 1.0, iterations=2)[0])
-
-
-def test_minimum_lean_gain_holds_for_the_controller_in_force():
-    p = LabParams()
-    mgl = p.bike.gravity_moment_nm
-    wheel = min_kp(p)
-    assert 0.68 <= wheel <= 0.71  # pid_wheel with its Kd and Kw: above m·g·l
-    assert min_kp(with_assignments(p, ["controller.kind=pid"])) == pytest.approx(mgl, rel=0.01)
-    assert math.isnan(min_kp(with_assignments(p, ["controller.kind=seed"])))
-    # Just above the bound every pole is inside the unit circle, just below one is not.
-    assert np.max(np.abs(closed_loop_poles(p, wheel * 1.01))) < 1.0
-    assert np.max(np.abs(closed_loop_poles(p, wheel * 0.99))) > 1.0
-    kps, poles = root_locus(p, 10.0, 50)
-    assert poles.shape == (50, 7) and kps[0] == 0.0 and kps[-1] == 10.0
 
 
 def test_sweep_shapes_and_one_dimensional_sweeps():

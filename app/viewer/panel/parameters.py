@@ -67,8 +67,9 @@ def kp_bound(params: LabParams) -> tuple[float, str, str]:
 
     ``pid`` has nothing but the lean loop: the bound is m·g·l. ``pid_wheel``'s wheel-speed
     term takes some of the lean gain's restoring torque, so it needs more than m·g·l (about
-    0.70 N·m/rad by default, against m·g·l = 0.63); the linearised loop at the control rate
-    gives the exact figure (``app.core.analysis.min_kp``). Under ``off``, ``seed`` or ``lqr``
+    0.69 N·m/rad by default, against m·g·l = 0.63); the linearised loop at the control rate,
+    with the brain's estimator in it, gives the exact figure (``app.core.analysis.min_kp``).
+    Under ``off``, ``seed`` or ``lqr``
     Kp does not act: NaN and no mark.
     """
     c = params.controller
