@@ -227,6 +227,9 @@ def test_a_slider_move_is_timed_to_the_pose_that_follows_it(slow_rig: SlowRig):
     probe = Probe(slow_rig.server.get_port())
     try:
         kp = _kp_slider(probe)
+        # The slider shows while the panel is still being built; the view (what a change
+        # is posed in) is the lab's once the whole panel is.
+        probe.wait_for(lambda _: slow_rig.lab.views)
         assert slow_rig.lab.scene_stats()["control_to_pose_ms_p95"] == 0.0
         for value in (2.7, 3.2):
             probe.send(_messages.GuiUpdateMessage(kp["uuid"], {"value": value}))

@@ -54,3 +54,16 @@ def test_the_gains_line_names_only_the_gains_that_act():
     seed = apply_patch(p, {"controller": {"kind": "seed"}})
     assert "Kp" not in gains_line(seed) and "c 2.0" in gains_line(seed)
     assert gains_line(apply_patch(p, {"controller": {"kind": "off"}})) == "Controller **off**"
+
+
+def test_the_schema_s_fields_by_name_are_built_once_and_cannot_be_changed():
+    from app.core.params import field_index, field_info, fields
+
+    index = field_index()
+    assert index is field_index()  # cached
+    assert list(index) == [f.name for f in fields()]  # every leaf, in declaration order
+    assert field_info("controller.kp_nm_rad") is index["controller.kp_nm_rad"]
+    with pytest.raises(TypeError):
+        index["controller.kp_nm_rad"] = None  # read-only
+    with pytest.raises(KeyError, match=r"no parameter 'controller\.kq'"):
+        field_info("controller.kq")

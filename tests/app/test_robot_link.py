@@ -295,3 +295,26 @@ def test_the_robots_loop_and_its_warnings_reach_the_status(robot_server):
         assert wait_for(lambda: any("DISARM" in e for e in status(srv)["events"]), timeout_s=10)
         assert "last warning:" in status(srv)["loop_text"]
         assert wait_for(lambda: bot.robot.mode == "pass", timeout_s=10)
+
+
+def test_a_robot_s_row_is_what_it_knows_and_nan_or_0_for_the_rest():
+    from app.core.row import FIELDS, INTEGRAL, Row
+
+    row = Row.unknown(t_s=1.5, lean_est_deg=2.0, pwm_duty=40, armed=1)
+    for name, integral in zip(FIELDS, INTEGRAL, strict=True):
+        value = getattr(row, name)
+        if name in ("t_s", "lean_est_deg", "pwm_duty", "armed"):
+            assert value == {"t_s": 1.5, "lean_est_deg": 2.0, "pwm_duty": 40, "armed": 1}[name]
+        elif integral:
+            assert value == 0, name  # a flag nobody raised, a pin nobody drove
+        else:
+            assert value != value, name  # NaN: not known
+    with pytest.raises(TypeError, match="not a Row field: lean"):
+        Row.unknown(lean=1.0)
+
+
+@pytest.mark.parametrize("flags,armed,watchdog", [(0, False, False), (1, True, False),
+                                                  (2, False, True), (3, True, True)])
+def test_a_raw_frame_names_its_flag_bits(flags, armed, watchdog):
+    frame = proto.RawFrame(1, (0, 0, 0), (0, 0, 0), (0, 0, 0), 0, 0, 0, 0, flags)
+    assert (frame.armed, frame.watchdog) == (armed, watchdog)

@@ -238,3 +238,30 @@ def test_a_calibration_is_given_to_the_brain_where_the_runner_takes_it(rig):
     with pytest.raises(ValueError):
         s.apply_calibration("not a calibration")
     assert advancing(s, 0.1)  # the brain runs on with it
+
+
+def test_the_loop_keeps_time_by_the_clock_it_is_given_and_stops_from_inside_a_tick():
+    now = [0.0]
+
+    def sleep(s: float) -> None:
+        now[0] += max(s, 0.0)
+
+    class Counting:
+        ticks = 0
+
+        def tick(self, period: float) -> int:
+            self.ticks += 1
+            if self.ticks == 50:
+                loop.stop()  # from the loop's own thread: it only asks
+            return 0
+
+    bike = Counting()
+    loop = RealTimeLoop(lambda: [bike], tick_hz=200.0, clock=lambda: now[0], sleep=sleep)
+    loop.start()
+    assert wait_for(lambda: not loop.running, timeout_s=5.0)
+    loop.stop()
+    st = loop.stats()
+    assert bike.ticks == st.ticks == 50 and st.overruns == 0
+    # On the injected clock every tick met its deadline exactly.
+    assert st.achieved_hz == pytest.approx(200.0, rel=1e-9)
+    assert st.p99_period_error_ms == pytest.approx(0.0, abs=1e-9)
