@@ -1,10 +1,14 @@
-"""Build the firmware core for the host once per session."""
+"""Build the firmware core for the host once per session; import the PIL harness and the
+vector generator by path (neither firmware/ nor tests/ is a package)."""
 
 from __future__ import annotations
 
+import importlib.util
 import shutil
 import subprocess
+import sys
 from pathlib import Path
+from types import ModuleType
 
 import pytest
 
@@ -35,16 +39,22 @@ def run_script(core_host):
     return run
 
 
-def load_vectors_module():
-    """tests/vectors/gen_vectors.py, imported by path (tests/ is not a package)."""
-    import importlib.util
-    import sys
+def _load_by_path(name: str, path: Path) -> ModuleType:
+    """The module at ``path``, imported once under ``name``."""
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, path)
+        assert spec is not None and spec.loader is not None, path
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return sys.modules[name]
 
-    name = "bikelab_gen_vectors"
-    if name in sys.modules:
-        return sys.modules[name]
-    spec = importlib.util.spec_from_file_location(name, ROOT / "tests" / "vectors" / "gen_vectors.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
+
+def load_vectors_module() -> ModuleType:
+    """tests/vectors/gen_vectors.py."""
+    return _load_by_path("bikelab_gen_vectors", ROOT / "tests" / "vectors" / "gen_vectors.py")
+
+
+def load_pil() -> ModuleType:
+    """firmware/pil/pil.py, the processor-in-the-loop harness."""
+    return _load_by_path("bikelab_pil", FIRMWARE / "pil" / "pil.py")

@@ -8,7 +8,6 @@ stops the wheel on link loss and on a tilt, re-arms, and keeps SAVEd values over
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import socket
 import subprocess
@@ -16,24 +15,13 @@ import sys
 import time
 
 import pytest
-from conftest import FIRMWARE, ROOT
+from conftest import ROOT, load_pil
 
 from app.core.params import LabParams
 from app.core.simbike import SimBike, run
 from app.robot import protocol as proto
 
-
-def _load_pil():
-    name = "bikelab_pil"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, FIRMWARE / "pil" / "pil.py")
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[name]
-
-
-pil = _load_pil()
+pil = load_pil()
 PUSH_AT_S, RUN_S, UPRIGHT_DEG = 1.0, 4.0, 5.0  # as benchmarks/push_recovery.py
 
 

@@ -14,15 +14,13 @@ still differ at least once (a fixed class fails the test until it is removed fro
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import random
 import re
-import sys
 from collections import Counter
 
 import pytest
-from conftest import FIRMWARE
+from conftest import load_pil
 
 from app.core.params import LabParams
 from app.robot import protocol as proto
@@ -40,16 +38,6 @@ KNOWN: dict[str, str] = {
     "CAL results": "the gyro bias is each body's own noise (a blank EEPROM gives both the "
                    "nominal 256 counts/g and no accelerometer bias)",
 }
-
-
-def _load_pil():
-    name = "bikelab_pil"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, FIRMWARE / "pil" / "pil.py")
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[name]
 
 
 def _numbers(rng: random.Random) -> str:
@@ -195,7 +183,7 @@ def _split(data: bytes) -> list[bytes]:
 
 @pytest.mark.timeout(3600)
 def test_fakebot_and_the_flashed_binary_answer_alike():
-    pil = _load_pil()
+    pil = load_pil()
     rng = random.Random(SEED)
     lines = _lines(rng, N_LINES)
     fake = FakeLink()
