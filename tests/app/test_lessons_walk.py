@@ -21,7 +21,7 @@ from labclient import browser
 
 from app.core.params import LabParams
 from app.robot.fakebot import FakeBot
-from sim.reference import linear_model
+from sim.reference import PlantParams, linear_model
 
 TOKEN = "Lz4-qWn8_Vt3mRk6YpXc2HsJ"
 pytestmark = pytest.mark.timeout(600)
@@ -127,7 +127,10 @@ def rise_ms(alpha: float, rate_hz: float = 200) -> float:
 
 
 def poles_from(gains: tuple[float, float, float]) -> tuple[float, float]:
-    a, b = linear_model(LabParams().bike)
+    """The closed loop's fastest and slowest poles on the model the lab designs on (the
+    bearing drag included)."""
+    p = LabParams()
+    a, b = linear_model(PlantParams.of(p.bike, p.motor))
     z = np.linalg.eigvals(a + b @ np.array([gains]))
     return float(min(z.real)), float(max(z.real))
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from types import SimpleNamespace
-from typing import Any
+from typing import Any, cast
 
 from app.core.lessons.expr import Expr, MissingValue
 from app.core.lessons.model import Check, Input
@@ -78,11 +78,11 @@ def evaluate_check(check: Check, ns: dict[str, Any]) -> dict[str, Any]:
             off = abs(float(value) - float(target))
             if rule == "within_pct":
                 pct = 100.0 * off / abs(float(target)) if target else math.inf
-                passed = pct <= check.within_pct
+                passed = pct <= cast(float, check.within_pct)
                 msg = (f"{label}: {fmt(value, d)}{unit} against {fmt(target, d)}{unit}, "
                        f"{pct:.1f}% apart (allowed {check.within_pct:g}%)")
             else:
-                passed = off <= check.within_abs
+                passed = off <= cast(float, check.within_abs)
                 msg = (f"{label}: {fmt(value, d)}{unit} against {fmt(target, d)}{unit}, "
                        f"{fmt(off, d)}{unit} apart (allowed {check.within_abs:g}{unit})")
         elif rule in ("below", "above"):

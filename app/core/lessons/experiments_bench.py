@@ -93,20 +93,22 @@ def gyro_drift(params: LabParams, seconds: float = 10.0) -> RunResult:
         board.sample_gyro(0.0)
         cal_samples.append(board.gyro)
     bias = gyro_still(cal_samples) if cal_samples else (0.0, 0.0, 0.0)
-    brains = {"raw": (Calibration(), GyroIntegrator()),
-              "calibrated": (Calibration(gyro_bias=bias), GyroIntegrator())}
-    for _, integrator in brains.values():
-        integrator.lean_rad = 0.0
+    raw_cal, with_cal = Calibration(), Calibration(gyro_bias=bias)
+    raw_est, cal_est = GyroIntegrator(), GyroIntegrator()
+    raw_est.lean_rad = cal_est.lean_rad = 0.0
+    raw = calibrated = 0.0
     dt = 1.0 / rate
     t, ys = [0.0], [0.0]
     for k in range(round(seconds * rate)):
         board.sample_gyro(0.0)
-        for cal, integrator in brains.values():
-            integrator.update(cal.accel_g(board.accel), cal.gyro_rad_s(board.gyro), None, dt)
+        raw = raw_est.update(raw_cal.accel_g(board.accel), raw_cal.gyro_rad_s(board.gyro),
+                             None, dt)
+        calibrated = cal_est.update(with_cal.accel_g(board.accel),
+                                    with_cal.gyro_rad_s(board.gyro), None, dt)
         if k % 10 == 9:
             t.append((k + 1) * dt)
-            ys.append(math.degrees(brains["raw"][1].lean_rad))
-    raw, calibrated = (math.degrees(b[1].lean_rad) for b in (brains["raw"], brains["calibrated"]))
+            ys.append(math.degrees(raw))
+    raw, calibrated = math.degrees(raw), math.degrees(calibrated)
     return RunResult({"drift_raw_dps": raw / seconds,
                       "drift_calibrated_dps": calibrated / seconds,
                       "calibration_s": params.estimator.gyro_calibration_s},

@@ -148,9 +148,9 @@ def _eval(node: ast.AST, ns: dict[str, Any], src: str) -> Any:
         return all(vals) if isinstance(node.op, ast.And) else any(vals)
     if isinstance(node, ast.Compare):
         left = _eval(node.left, ns, src)
-        for op, right_node in zip(node.ops, node.comparators, strict=True):
+        for cmp, right_node in zip(node.ops, node.comparators, strict=True):
             right = _eval(right_node, ns, src)
-            if not _CMP[type(op)](left, right):
+            if not _CMP[type(cmp)](left, right):
                 return False
             left = right
         return True

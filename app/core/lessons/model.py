@@ -136,7 +136,7 @@ class Step(Strict):
                     root, rest = n.split(".", 1)
                     if root == "input" and rest not in names:
                         raise ValueError(f"check {c.label!r} reads {n}: no such input")
-                    if root == "run" and rest not in valid_run:
+                    if root == "run" and self.experiment and rest not in valid_run:
                         raise ValueError(f"check {c.label!r} reads {n}: the experiment "
                                          f"{self.experiment.name} gives {', '.join(sorted(valid_run))}")
                     if root == "derived" and rest not in DERIVED_NAMES:
