@@ -15,17 +15,11 @@ import httpx
 import numpy as np
 import pytest
 from conftest import wait_for
+from e2e_helpers import ARTIFACTS, CHROMIUM, CHROMIUM_ARGS
 from PIL import Image
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(120)]
 
-ARTIFACTS = Path(__file__).resolve().parents[2] / "artifacts"
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-    "--disable-background-networking", "--disable-component-update", "--disable-sync",
-    "--no-first-run",
-]
 LOAD_TIMEOUT_MS = 45_000  # the page takes about 6 s on software WebGL; a busy machine more
 KP_LABEL = "Lean gain Kp (N·m/"  # the label is "Lean gain Kp (N·m/rad)", a <wbr> in the unit
 

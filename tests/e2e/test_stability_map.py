@@ -7,23 +7,16 @@ Screenshots go to ``artifacts/e2e_stability_*.png``.
 from __future__ import annotations
 
 import io
-from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
 from conftest import wait_for
+from e2e_helpers import ARTIFACTS, CHROMIUM, CHROMIUM_ARGS
 from PIL import Image
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(600)]  # two worker processes start
 
-ARTIFACTS = Path(__file__).resolve().parents[2] / "artifacts"
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-    "--disable-background-networking", "--disable-component-update", "--disable-sync",
-    "--no-first-run",
-]
 LOAD_TIMEOUT_MS = 90_000  # a busy machine: the page, then the panel, can be slow
 
 
