@@ -23,7 +23,7 @@ its current fall about 10% short of I_max (the speed lags by one period); the pl
 extrapolation 2·φ̇_k − φ̇_(k−1) triples the encoder's one-count quantisation and let the
 current reach 2.26 A on a 2 A limit. With the low-pass and the margin the physics steps'
 current stays within the limit: 1.99 A at most over balancing and push runs of the
-default bike (tests/control/test_current_bound.py), at the cost of 7.5% of the torque a
+default bike (tests/control/test_driver_bound.py), at the cost of 7.5% of the torque a
 saturated demand gets.
 """
 

@@ -216,7 +216,8 @@ class MotorParams(Section):
         label="L298 voltage drop", firmware=23)
     current_limit_a: float = P(
         2.0, 0.1, 10.0, 0.1, "A",
-        "Most current the motor may draw: the L298's 2 A rating, enforced by the firmware.",
+        "Most current the motor may draw: the L298's 2 A rating, held by the brain at every "
+        "instant (with a margin for the encoder's coarse speed).",
         label="Current limit", firmware=24)
 
     @property

@@ -6,7 +6,9 @@ the rows the bikes' worker process sends, and the numbers a display state is bui
 
 A quantity a runner does not know is NaN, never a guess: a real robot has no true lean
 (only its estimate), no current sensor and no push to report. Flags (``armed``,
-``fallen``, ``current_limited``, ``watchdog``) are 0 or 1; pins and duty are whole numbers.
+``fallen``, ``current_limited``, ``watchdog``) are 0 or 1 (``current_limited`` is NaN where
+the brain does not report its current bound's clamp: the firmware's telemetry has none);
+pins and duty are whole numbers.
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ class Row:
     motor_current_a: float
     motor_torque_nm: float
     torque_demand_nm: float  # what the controller asked for
-    current_limited: int  # 1 while the firmware's current limit clamps the drive
+    current_limited: int  # 1 while the brain's current bound cuts the torque (NaN: not reported)
     push_force_n: float  # mean force of pushes over the period (N, positive to the left)
     armed: int  # 1 while the safety lets the motor run
     fallen: int  # 1 once the frame touched the ground

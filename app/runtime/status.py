@@ -36,7 +36,7 @@ class Flags(enum.IntFlag):
 
     NONE = 0
     WHEEL_SATURATED = enum.auto()
-    CURRENT_LIMIT = enum.auto()
+    CURRENT_LIMIT = enum.auto()  # the brain's current bound cut the torque it asked for
     PAUSED = enum.auto()
 
 
@@ -82,7 +82,7 @@ HEADLINES = {
 }
 FLAG_WORDS = {
     Flags.WHEEL_SATURATED: "wheel saturated",
-    Flags.CURRENT_LIMIT: "motor at its current limit",
+    Flags.CURRENT_LIMIT: "torque cut to the current limit",
     Flags.PAUSED: "paused",
 }
 _LINK_STATUS = {Link.DOWN: Status.DISCONNECTED, Link.CONNECTING: Status.CONNECTING,
@@ -110,7 +110,7 @@ def classify(row: Row, *, controller_off: bool, no_load_speed_rad_s: float, paus
         wheel = row.wheel_speed_est_rad_s
     if math.isfinite(wheel) and abs(wheel) > SATURATION_FRACTION * no_load_speed_rad_s:
         flags |= Flags.WHEEL_SATURATED
-    if row.current_limited:
+    if row.current_limited == 1:  # the brain's current bound clamped (NaN: not reported)
         flags |= Flags.CURRENT_LIMIT
     if paused:
         flags |= Flags.PAUSED

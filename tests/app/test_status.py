@@ -66,7 +66,7 @@ def test_flags_come_with_any_status_and_render_in_words():
     assert fl == Flags.WHEEL_SATURATED | Flags.CURRENT_LIMIT | Flags.PAUSED
     names = flag_names(fl)
     assert names == ("wheel_saturated", "current_limit", "paused")
-    assert render(st, names) == "balancing, wheel saturated, motor at its current limit, paused"
+    assert render(st, names) == "balancing, wheel saturated, torque cut to the current limit, paused"
     assert headline(st, names).startswith("**BALANCING** · ⚠ wheel saturated")
     # An unknown true wheel speed (a real robot): the brain's is used.
     assert status(replace(UPRIGHT, wheel_speed_rad_s=NAN))[1] == Flags.NONE
