@@ -160,7 +160,7 @@ def cmd_params(args: argparse.Namespace) -> int:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from app.core.row import Row, csv_header, csv_line
+    from app.core.row import csv_recorder
     from app.core.simbike import SimBike, run
 
     extra = []
@@ -175,10 +175,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             handle = open(args.csv, "w", newline="")  # noqa: SIM115 - closed below
         except OSError as exc:
             raise UsageError(f"bikelab simulate: cannot write {args.csv}: {exc.strerror}") from None
-        handle.write(csv_header())
-
-        def on_record(row: Row) -> None:
-            handle.write(csv_line(row.values()))
+        on_record = csv_recorder(handle)
     else:
         handle = None
         on_record = None

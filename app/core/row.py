@@ -16,9 +16,9 @@ from __future__ import annotations
 import io
 import math
 import operator
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import Any, TextIO
 
 NAN = math.nan
 
@@ -107,3 +107,14 @@ def to_csv(rows: Iterable[Sequence[float]]) -> str:
     for r in rows:
         out.write(csv_line(r))
     return out.getvalue()
+
+
+def csv_recorder(out: TextIO) -> Callable[[Row], None]:
+    """Write the header to ``out`` and give back an ``on_record`` writing each row it is
+    handed as one line: a headless run's ``--csv``. The caller opens and closes ``out``."""
+    out.write(csv_header())
+
+    def on_record(row: Row) -> None:
+        out.write(csv_line(row.values()))
+
+    return on_record

@@ -17,7 +17,6 @@ import os
 import socket
 import sys
 import time
-import tty
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -85,7 +84,7 @@ def run_from_args(args: argparse.Namespace, params, usage_error) -> int:
 
 
 def _headless(bike, args, usage_error) -> int:
-    from app.core.row import Row, csv_header, csv_line
+    from app.core.row import csv_recorder
     from app.core.simbike import run
 
     handle = None
@@ -95,10 +94,7 @@ def _headless(bike, args, usage_error) -> int:
             handle = open(args.csv, "w", newline="")  # noqa: SIM115 - closed below
         except OSError as exc:
             raise usage_error(f"bikelab pil: cannot write {args.csv}: {exc.strerror}") from None
-        handle.write(csv_header())
-
-        def on_record(row: Row) -> None:
-            handle.write(csv_line(row.values()))
+        on_record = csv_recorder(handle)
     try:
         summary = run(bike, args.duration, args.push, on_record=on_record)
     finally:
@@ -123,10 +119,9 @@ def _headless(bike, args, usage_error) -> int:
 
 class _Pty:
     def __init__(self) -> None:
-        self.master, self.slave = os.openpty()
-        tty.setraw(self.slave)
-        os.set_blocking(self.master, False)
-        self.url = os.ttyname(self.slave)
+        from app.robot.fakebot.transports import open_raw_pty
+
+        self.master, self.slave, self.url = open_raw_pty()
 
     def read(self) -> bytes:
         try:

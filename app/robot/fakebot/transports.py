@@ -10,14 +10,19 @@ import socket
 import tty
 
 
+def open_raw_pty() -> tuple[int, int, str]:
+    """A pseudo-terminal in raw mode, its master non-blocking: (master, slave, slave path)."""
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    os.set_blocking(master, False)
+    return master, slave, os.ttyname(slave)
+
+
 class Pty:
     """A pseudo-terminal: we hold the master, a client opens the slave path."""
 
     def __init__(self) -> None:
-        self.master, self.slave = os.openpty()
-        tty.setraw(self.slave)
-        os.set_blocking(self.master, False)
-        self.path = os.ttyname(self.slave)
+        self.master, self.slave, self.path = open_raw_pty()
         self.url = self.path
 
     def fileno(self) -> int:
