@@ -14,10 +14,12 @@ import pytest
 import serial
 from conftest import wait_for
 
+from app.core.params import LabParams
 from app.robot import protocol as proto
 from app.robot.client import RobotClient, RobotTimeout
 from app.robot.fakebot import FakeBot, Faults
 from app.robot.fakebot.eeprom import Eeprom, Image
+from app.robot.fakebot.firmware import Robot
 from app.robot.table import robot_fields, schema_id
 
 KP = "controller.kp_nm_rad"
@@ -104,10 +106,10 @@ def test_duplicate_and_late_replies_are_ignored(bot, client):
 
 def test_no_answer_times_out(bot, client):
     bot.faults.drop_rx = 1.0
-    t0 = time.monotonic()
-    with pytest.raises(RobotTimeout):
+    before = client.stats.retries
+    with pytest.raises(RobotTimeout, match=f"after {client.retries + 1} tries"):
         client.set(KP, 1.0)
-    assert time.monotonic() - t0 < 3.0
+    assert client.stats.retries - before == client.retries  # it gives up, not retrying forever
 
 
 def test_gains_live_in_ram_until_save(bot, client):
@@ -402,12 +404,13 @@ def test_link_loss_warns_then_holds_then_disarms(bot, client):
     client.mode("pass")
     t_sent = time.monotonic()  # before the last C: the robot's silence starts after this
     client.command(1, 0, 100)
-    t0 = time.monotonic()
     assert wait_for(lambda: any(e.what == "DISARM" for _, e in events), timeout_s=2)
     events = [(t, e) for t, e in events if e.what in ("LATE", "WDT", "DISARM")]
     assert [e.what for _, e in events] == ["LATE", "WDT", "DISARM"], events
-    late, wdt, disarm = (t - t0 for t, _ in events)
-    assert 0.08 < late < 0.2 < wdt < 0.3 < 0.4 < disarm < 0.55, (late, wdt, disarm)
+    # Each comes no sooner than its share of the 200 ms watchdog after the last C was sent
+    # (half of it, all of it, twice it); a loaded machine only makes them later.
+    late, wdt, disarm = (t - t_sent for t, _ in events)
+    assert 0.1 <= late < wdt and 0.2 <= wdt < disarm and disarm >= 0.4, (late, wdt, disarm)
     # LATE comes once the silence is more than half the 200 ms watchdog, and carries the gap
     # it saw in whole ms (a 100.4 ms gap reads 100), no longer than the silence seen here
     gap_ms = int(events[0][1].args[0])
@@ -416,6 +419,33 @@ def test_link_loss_warns_then_holds_then_disarms(bot, client):
     hb = client.heartbeat()
     assert hb["mode"] == "stop" and int(hb["late"]) == 1
     assert client.counters()["wdt"] == 1
+
+
+def test_the_watchdog_warns_holds_and_disarms_on_schedule_on_the_firmware_clock():
+    now = [0.0]
+    robot = Robot(LabParams(), seed=0, boot_s=0.0, clock=lambda: now[0])
+    parser = proto.LineParser(ascii_only=True)
+
+    def send(verb: str, seq: int, *args: object) -> list[bytes]:
+        out: list[bytes] = []
+        for frame in parser.feed(proto.encode(verb, seq, *args)):
+            out += robot.receive(frame)
+        return out
+
+    send("HELLO", 1, proto.PROTOCOL_VERSION)
+    for seq, (verb, *args) in enumerate([("SET", "firmware.watchdog_ms", "200"),
+                                         ("SET", "firmware.stop_mode", "brake"),
+                                         ("MODE", "pass"), ("C", 1, 0, 100)], 2):
+        send(verb, seq, *args)
+    seen: dict[str, float] = {}
+    for k in range(1, 201):
+        now[0] = k / 200  # the firmware's 200 Hz loop, the host silent after the C at t = 0
+        for f in parser.feed(b"".join(robot.tick())):
+            if f.verb == "EVT" and f.args[0] in ("LATE", "WDT", "DISARM"):
+                seen.setdefault(f.args[0], now[0])
+    # Each in the first period past half the watchdog, the watchdog, twice the watchdog.
+    assert seen == pytest.approx({"LATE": 0.105, "WDT": 0.205, "DISARM": 0.405}, abs=1e-9)
+    assert robot.mode == "stop"
 
 
 def test_a_repeated_request_is_answered_the_same_without_acting_twice(bot, line):
@@ -444,7 +474,8 @@ def test_calibration_answers_progress_then_its_result(bot, client):
     args = client.calibrate("GYRO", on_progress=lambda d, n: seen.append((d, n)))
     elapsed = time.monotonic() - t0
     assert args[0] == "GYRO" and len(args) == 4
-    assert 0.4 < elapsed < 1.5 and seen and seen[-1][1] == 100
+    assert elapsed >= 0.4  # it averaged for about the calibration's 0.5 s (loaded: longer)
+    assert seen and [n for _, n in seen] == sorted(n for _, n in seen) and seen[-1][1] == 100
     assert client.calibrate("SHOW")[7:10] == args[1:4]
 
 
