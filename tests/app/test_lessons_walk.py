@@ -591,7 +591,7 @@ def bad_14_gains(s):
     s.start("14-limit")
     s.patch({"controller": {"kp_nm_rad": 1.2, "kd_nm_s_rad": 0.1, "kw_nm_s_rad": 0.001}})
     s.run(1)
-    fails(s.check(1), "share of the bound caught", "must be above 85")
+    fails(s.check(1), "share of the bound caught", "must be above 80")
 
 
 def bad_16_hold(s):  # the held lean from the default bike's numbers, not this one's

@@ -256,7 +256,7 @@ def test_a_seed_reproduces_a_run_exactly():
             run(bike, 1.0, pushes=[(0.5, 0.02)], on_record=out.append)
         finally:
             bike.close()
-        return [r.values() for r in out]
+        return [repr(r.values()) for r in out]  # as text: an unknown (NaN) equals itself
 
     a, b, c = rows(11), rows(11), rows(12)
     assert a == b
