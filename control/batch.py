@@ -186,6 +186,7 @@ class BatchBrain:
         self.wheel_speed_rad_s = np.zeros(n)
         self.drive_prev = np.zeros(n)  # the speed the driver was last given
         self.drive_change = np.zeros(n)  # its change per period, low-passed
+        self._bound_dt, self._bound = None, np.zeros(n)  # the current bound's, for one dt
         self.armed = np.ones(n, dtype=bool)
         self.held_s = np.zeros(n)
         self.torque_nm = np.zeros(n)
@@ -238,9 +239,13 @@ class BatchBrain:
         ahead = wheel_speed_rad_s + change
         self.drive_change = np.where(self.armed, change, self.drive_change)
         self.drive_prev = np.where(self.armed, wheel_speed_rad_s, self.drive_prev)
-        step = 2.0 * math.pi / (self.cpr * dt)
-        bound = np.maximum(self.current_limit_a * self.r - self.k_e * MARGIN_COUNTS * step, 0.0)
-        volts = np.clip(torque_nm * self.r / self.k_t, -bound, bound) + self.k_e * ahead
+        if dt != self._bound_dt:  # the bound depends on dt alone: worked out once per dt
+            step = 2.0 * math.pi / (self.cpr * dt)
+            self._bound = np.maximum(self.current_limit_a * self.r - self.k_e * MARGIN_COUNTS * step, 0.0)
+            self._bound_dt = dt
+        bound = self._bound
+        over = np.minimum(np.maximum(torque_nm * self.r / self.k_t, -bound), bound)
+        volts = over + self.k_e * ahead
         with np.errstate(divide="ignore", invalid="ignore"):
             duty = np.where(self.supply > 0, np.minimum(np.abs(volts) / self.supply, self.max_duty), 0.0)
         pwm = np.round(duty * PWM_MAX)
@@ -258,11 +263,11 @@ class BatchBrain:
         integral = np.where(pushing_out, self.integral, self.integral + grow)
         with np.errstate(divide="ignore", invalid="ignore"):
             i_max = np.where(has_i, self.i_limit / np.where(has_i, ki, 1.0), 0.0)
-        self.integral = np.where(has_i, np.clip(integral, -i_max, i_max), 0.0)
+        self.integral = np.where(has_i, np.minimum(np.maximum(integral, -i_max), i_max), 0.0)
         out = self.kp * lean + ki * self.integral + self.kd * self.derivative + self.kw * wheel
         lim = self.torque_limit_nm
         self.saturated = np.abs(out) >= lim
-        out = np.clip(out, -lim, lim)
+        out = np.minimum(np.maximum(out, -lim), lim)
         self.last_out = out
         return out
 

@@ -201,7 +201,7 @@ def bridge_torque(in1: np.ndarray, in2: np.ndarray, pwm: np.ndarray, rel_speed_r
     The one place the bridge is modelled here; it follows sim/motor.py's
     ``MotorModel.net_torque`` state by state (see the module docstring's table).
     """
-    duty = np.clip(pwm, 0, PWM_MAX) / PWM_MAX
+    duty = np.minimum(np.maximum(pwm, 0), PWM_MAX) / PWM_MAX  # np.clip, without its wrapper
     ke_w = body.k_e_v_s_rad * rel_speed_rad_s
     drive_v = np.where(in1 > 0, body.supply_v, -body.supply_v) * duty
     current = np.where(in1 == in2, -duty * ke_w, drive_v - ke_w) / body.resistance_ohm
@@ -274,12 +274,12 @@ class BatchImu:
         x = np.round(bi[0] + sd * noise[0])
         y = np.round(fy * sc[1] + bi[1] + sd * noise[1])
         z = np.round(fz * sc[2] + bi[2] + sd * noise[2])
-        self.accel = tuple(np.clip(v, ACCEL_MIN, ACCEL_MAX) for v in (x, y, z))
+        self.accel = tuple(np.minimum(np.maximum(v, ACCEL_MIN), ACCEL_MAX) for v in (x, y, z))
 
     def sample_gyro(self, rate_rad_s: np.ndarray, noise: np.ndarray) -> None:
         """The gyro latches a reading of each frame's roll rate."""
         x = np.round(rate_rad_s * self.g_scale + self.g_bias + self.g_sd * noise[0])
-        self.gyro_x = np.clip(x, GYRO_MIN, GYRO_MAX)
+        self.gyro_x = np.minimum(np.maximum(x, GYRO_MIN), GYRO_MAX)
 
     def still_gyro_x(self, noise: np.ndarray) -> np.ndarray:
         """Gyro x readings with the bike held still, one per noise triple: shape

@@ -174,7 +174,8 @@ class SimBike:
 
 @dataclass
 class Summary:
-    """What a headless run reports."""
+    """What a headless run reports: the metrics of app/core/metrics.py that one run has
+    (their names, units and meanings are the sweeps' too)."""
 
     fell: bool = False
     fall_time_s: float | None = None  # the end of the control period it first lay down in

@@ -180,7 +180,7 @@ def _run_group(ps: Sequence[LabParams], duration_s: float, lean0: np.ndarray,
     fall_time = np.full(n, np.nan)
     last_disturbance = 0.0
     outside_since = np.zeros(n)  # last period end outside the band (or a push time)
-    settled = np.zeros(n, dtype=bool)
+    outside = np.ones(n, dtype=bool)  # this period ended outside the band (or pushed)
     t = 0.0
     every = max(periods // 50, 1)
     for k in range(periods):
@@ -189,7 +189,6 @@ def _run_group(ps: Sequence[LabParams], duration_s: float, lean0: np.ndarray,
             plant.push(impulse)
             last_disturbance = t_push
             outside_since[:] = t_push
-            settled[:] = False
         s = plant.read()
         in1, in2, pwm = brain.update(s.accel, s.gyro_x, s.encoder_count, dt,
                                      lean_true=plant.lean_rad if oracle else None)
@@ -206,14 +205,13 @@ def _run_group(ps: Sequence[LabParams], duration_s: float, lean0: np.ndarray,
         if newly.any():
             fall_time[newly] = t
         outside = (a > SETTLE_BAND_DEG) | plant.pushing
-        outside_since[outside] = t
-        settled = ~outside
+        np.copyto(outside_since, t, where=outside)
         if k % every == 0:
             progress(k / periods)
     progress(1.0)
     fell = plant.fallen
     no_load = plant.no_load_speed_rad_s
-    settle = np.where(fell | ~settled, np.nan, np.maximum(outside_since - last_disturbance, 0.0))
+    settle = np.where(fell | outside, np.nan, np.maximum(outside_since - last_disturbance, 0.0))
     with np.errstate(divide="ignore", invalid="ignore"):
         frac = np.where(no_load > 0, peak_wheel / no_load, np.nan)
     return {
