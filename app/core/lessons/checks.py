@@ -64,12 +64,8 @@ def evaluate_check(check: Check, ns: dict[str, Any]) -> dict[str, Any]:
 
     try:
         value = ev(check.value)
-    except MissingValue as exc:
-        return {"label": label, "passed": False, "value": None, "target": None,
-                "message": f"{label}: {_missing(str(exc))}"}
-    except (ArithmeticError, ValueError, TypeError) as exc:
-        return {"label": label, "passed": False, "value": None, "target": None,
-                "message": f"{label}: cannot be worked out ({exc})"}
+    except UNWORKABLE as exc:
+        return _unworkable(label, None, exc)
     rule = check.rule
     target: Any = None
     try:
@@ -102,12 +98,8 @@ def evaluate_check(check: Check, ns: dict[str, Any]) -> dict[str, Any]:
                    if passed else f", but the measurement says {fmt(target, d)}{unit}"))
         if isinstance(value, float) and not math.isfinite(value):
             passed = False
-    except MissingValue as exc:
-        return {"label": label, "passed": False, "value": value, "target": None,
-                "message": f"{label}: {_missing(str(exc))}"}
-    except (ArithmeticError, ValueError, TypeError) as exc:
-        return {"label": label, "passed": False, "value": value, "target": None,
-                "message": f"{label}: cannot be worked out ({exc})"}
+    except UNWORKABLE as exc:
+        return _unworkable(label, value, exc)
     if not passed and check.explain:
         try:
             msg += ": " + check.explain.format(**_objects(ns))
@@ -115,6 +107,16 @@ def evaluate_check(check: Check, ns: dict[str, Any]) -> dict[str, Any]:
             pass
     return {"label": label, "passed": bool(passed), "value": plain(value),
             "target": plain(target), "message": ("pass: " if passed else "not yet: ") + msg}
+
+
+UNWORKABLE = (MissingValue, ArithmeticError, ValueError, TypeError)
+
+
+def _unworkable(label: str, value: Any, exc: Exception) -> dict[str, Any]:
+    """A check that cannot be decided: a value not there yet, or arithmetic that fails."""
+    why = _missing(str(exc)) if isinstance(exc, MissingValue) else f"cannot be worked out ({exc})"
+    return {"label": label, "passed": False, "value": value, "target": None,
+            "message": f"{label}: {why}"}
 
 
 def plain(v: Any) -> Any:
