@@ -569,7 +569,7 @@ def bad_13_weak(s):
     v = s.run(0)
     fastest, slowest = poles_from((v["shown"]["k_lean"], v["shown"]["k_rate"], v["shown"]["k_wheel"]))
     s.enter(0, fastest=fastest, slowest=slowest)
-    fails(s.check(0), "survived 0.08 N·s")
+    fails(s.check(0), "survived 0.075 N·s")
 
 
 def bad_13_poles(s):
