@@ -98,7 +98,7 @@ Size
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -155,7 +155,7 @@ class BatchBody:
         if len(bikes) != len(motors) or not bikes:
             raise ValueError("need one MotorParams per BikeParams, and at least one bike")
 
-        def col(values) -> np.ndarray:
+        def col(values: Iterable[float]) -> np.ndarray:
             return np.array(list(values), dtype=float)
 
         return cls(
@@ -182,7 +182,7 @@ class BatchBody:
     @property
     def n(self) -> int:
         """Number of bikes."""
-        return self.pivot_inertia_kgm2.shape[0]
+        return int(self.pivot_inertia_kgm2.shape[0])
 
     def take(self, index: np.ndarray) -> BatchBody:
         """The bikes at ``index`` (for re-running a subset)."""
@@ -234,7 +234,7 @@ class NormalStream:
         if self._i >= self._buf.shape[0]:
             self._buf = self.rng.standard_normal(NOISE_BLOCK).reshape(-1, 3)
             self._i = 0
-        v = self._buf[self._i]
+        v: np.ndarray = self._buf[self._i]
         self._i += 1
         return v
 
@@ -253,7 +253,7 @@ class BatchImu:
     """
 
     def __init__(self, sensors: Sequence[SensorParams]) -> None:
-        def col(values) -> np.ndarray:
+        def col(values: Iterable[float]) -> np.ndarray:
             return np.array(list(values), dtype=float)
 
         chips = [chip_counts(s) for s in sensors]  # sim/imu.py: scale, bias, noise in counts
@@ -285,7 +285,8 @@ class BatchImu:
         """Gyro x readings with the bike held still, one per noise triple: shape
         (len(noise), N) (the boot's gyro calibration)."""
         x = np.round(0.0 * self.g_scale + self.g_bias + self.g_sd * noise[:, :1])
-        return np.clip(x, GYRO_MIN, GYRO_MAX)
+        readings: np.ndarray = np.clip(x, GYRO_MIN, GYRO_MAX)
+        return readings
 
 
 class BatchWorld:
@@ -304,7 +305,7 @@ class BatchWorld:
         self.wheel_abs_speed_rad_s = np.zeros(n)
         self.wheel_angle_rad = np.zeros(n)
         self.lean_accel_rad_s2 = np.zeros(n)  # over the last step, as the accelerometer sees it
-        self.fallen = np.abs(lean) >= body.fall_lean_rad
+        self.fallen: np.ndarray = np.abs(lean) >= body.fall_lean_rad
         self._pins = (np.zeros(n), np.zeros(n), np.zeros(n))
         self.steps = 0
         self._push_force = np.zeros(n)

@@ -41,6 +41,7 @@ Pushes
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import pymunk
 from pymunk._chipmunk import lib as _cp
@@ -164,7 +165,8 @@ class BikeWorld:
             self._pushed_ns += self._push_force * self.dt
         self.space.step(self.dt)
 
-    def run_steps(self, torque_fn, steps: int, on_due, due_s: float, t0_s: float) -> float:
+    def run_steps(self, torque_fn: Callable[[float], float], steps: int,
+                  on_due: Callable[[float, float], float], due_s: float, t0_s: float) -> float:
         """The hot loop: ``steps`` physics steps with torque ``torque_fn(rel_speed)``.
 
         It calls chipmunk directly: the same calls pymunk's ``Body.torque`` setter and

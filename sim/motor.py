@@ -48,6 +48,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from sim.params import MotorParams
 
@@ -122,7 +123,7 @@ class MotorModel:
 
     @property
     def rms_a(self) -> float:
-        return self.mean_sq_a2 ** 0.5
+        return float(self.mean_sq_a2 ** 0.5)
 
     def set_pins(self, in1: int, in2: int, pwm: int) -> None:
         self._in1 = in1
@@ -158,8 +159,8 @@ class MotorModel:
 
 
 def step_response(
-    t_s: np.ndarray, volts: float, motor: MotorParams, inertia_kgm2: float
-) -> np.ndarray:
+    t_s: npt.NDArray[np.float64], volts: float, motor: MotorParams, inertia_kgm2: float
+) -> npt.NDArray[np.float64]:
     """ω(t) of the wheel on a fixed frame after a voltage step (the consistent model)."""
     denom = motor.k_t_nm_a * motor.k_e_v_s_rad + motor.viscous_friction_nm_s_rad * motor.resistance_ohm
     omega_f = motor.k_t_nm_a * volts / denom
@@ -168,8 +169,8 @@ def step_response(
 
 
 def document_step_response(
-    t_s: np.ndarray, volts: float, motor: MotorParams, inertia_kgm2: float
-) -> np.ndarray:
+    t_s: npt.NDArray[np.float64], volts: float, motor: MotorParams, inertia_kgm2: float
+) -> npt.NDArray[np.float64]:
     """The design document's printed formula, ω = ω_f·(1 − e^(−T_s·t/(J·ω_f))),
     with ω_f = k_t·V/(k_e·R) and T_s = k_t·V/R, exactly as printed."""
     omega_f = motor.k_t_nm_a * volts / (motor.k_e_v_s_rad * motor.resistance_ohm)

@@ -57,7 +57,7 @@ def axis3(
     label: str,
 ) -> type[Section]:
     """A three-axis section (x, y, z) whose fields share bounds and unit."""
-    fields = {
+    fields: dict[str, Any] = {
         axis: (float, P(d, lo, hi, step, unit, f"{what}, {axis} axis", label=f"{label} {axis}"))
         for axis, d in zip("xyz", defaults, strict=True)
     }

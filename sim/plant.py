@@ -83,6 +83,17 @@ class Plant(Protocol):
     def pushing(self) -> bool: ...
 
 
+class Pins(Protocol):
+    """Anything holding the L298's three pins (control/hw.py's MotorCommand is one)."""
+
+    @property
+    def in1(self) -> int: ...
+    @property
+    def in2(self) -> int: ...
+    @property
+    def pwm(self) -> int: ...
+
+
 class SimPlant:
     """The simulated robot: pymunk body, DC motor through the L298, GY-80 and encoder."""
 
@@ -157,7 +168,7 @@ class SimPlant:
         self._pins = (in1, in2, pwm)
         self.motor.set_pins(in1, in2, pwm)
 
-    def apply(self, command) -> None:
+    def apply(self, command: Pins) -> None:
         """Set the pins from any object with ``in1``, ``in2`` and ``pwm``."""
         self.command(command.in1, command.in2, command.pwm)
 

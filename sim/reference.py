@@ -39,8 +39,10 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 from scipy.integrate import quad, solve_ivp
 from scipy.linalg import expm
 
@@ -48,6 +50,9 @@ from sim.params import G_M_S2, BikeParams, MotorParams
 
 UPRIGHT = np.zeros(3)
 _STEP = 1e-20  # the complex step: f(x + i·h)'s imaginary part over h is ∂f (no cancellation)
+
+# A state or its derivative: float, or complex under a complex step (``jacobians``).
+State = npt.NDArray[Any]
 
 
 @dataclass(frozen=True)
@@ -89,7 +94,7 @@ def as_plant(params: PlantParams | BikeParams) -> PlantParams:
     raise TypeError(f"params must be PlantParams or BikeParams, got {type(params).__name__}")
 
 
-def dynamics(t: float, x, u, params: PlantParams | BikeParams) -> np.ndarray:
+def dynamics(t: float, x: State, u: complex, params: PlantParams | BikeParams) -> State:
     """ẋ = f(t, x, u) for x = [θ, θ̇, φ̇] and the motor torque u (complex-safe, for the
     complex-step derivatives)."""
     p = as_plant(params)
@@ -100,14 +105,17 @@ def dynamics(t: float, x, u, params: PlantParams | BikeParams) -> np.ndarray:
     return np.array([theta_dot, theta_ddot, phi_ddot])
 
 
-def motor_torque(x, volts, params: PlantParams) -> float:
-    """The motor's torque k_t·i at voltage ``volts`` and wheel speed x[2] (no clamp)."""
+def motor_torque(x: State, volts: complex, params: PlantParams) -> complex:
+    """The motor's torque k_t·i at voltage ``volts`` and wheel speed x[2] (no clamp; a
+    float, complex under a complex step)."""
     if params.k_t_nm_a <= 0:
         raise ValueError("these PlantParams have no motor (build them with a MotorParams)")
-    return params.k_t_nm_a * (volts - params.k_e_v_s_rad * x[2]) / params.resistance_ohm
+    torque: complex = params.k_t_nm_a * (volts - params.k_e_v_s_rad * x[2]) / params.resistance_ohm
+    return torque
 
 
-def jacobians(f: Callable, x0, u0: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def jacobians(f: Callable[[State, complex], npt.ArrayLike], x0: npt.ArrayLike, u0: float = 0.0
+              ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
     """∂f/∂x (m, n) and ∂f/∂u (m, 1) of a complex-safe f(x, u) → (m,) at (x0, u0), by
     complex steps."""
     x0 = np.asarray(x0, dtype=float)
@@ -167,7 +175,7 @@ def accel_lean_model(params: PlantParams | BikeParams, imu_height_m: float
     if imu_height_m < 0:
         raise ValueError(f"imu_height_m must be >= 0, got {imu_height_m}")
 
-    def reading(x, u):
+    def reading(x: State, u: complex) -> State:
         return np.array([x[0] - imu_height_m / G_M_S2 * dynamics(0.0, x, u, p)[1]])
 
     return jacobians(reading, UPRIGHT)
@@ -179,10 +187,11 @@ def simulate(
     t_end_s: float,
     torque: Callable[[float, np.ndarray], float] | None = None,
     t_eval: np.ndarray | None = None,
-    events: Callable | None = None,
-):
+    events: Callable[[float, npt.NDArray[np.float64]], float] | None = None,
+) -> Any:
     """Integrate the nonlinear model with a tight-tolerance DOP853 (scipy's solve_ivp);
-    ``torque(t, x)`` is the motor torque u (the bearing drag is the model's own)."""
+    ``torque(t, x)`` is the motor torque u (the bearing drag is the model's own). Returns
+    scipy's solution object (``t``, ``y``, ``t_events``, ...)."""
     p = as_plant(params)
     law = torque or (lambda t, x: 0.0)
     return solve_ivp(
@@ -216,4 +225,4 @@ def fall_time_s(bike: BikeParams, lean0_rad: float, lean1_rad: float) -> float:
         return 2.0 * s / math.sqrt(2.0 * a * (c0 - math.cos(theta)))
 
     value, _ = quad(integrand, 0.0, smax, epsabs=1e-13, epsrel=1e-12, limit=200)
-    return value
+    return float(value)
