@@ -29,11 +29,12 @@ is the only input that does not.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
 from control.calibration import Calibration
 from control.driver import ACCEL_ALPHA, MARGIN_COUNTS
@@ -93,7 +94,7 @@ class BatchBrainConfig:
         if any(c.controller.kind != kind for c in configs):
             raise ValueError("every bike of a batch brain runs the same controller kind")
 
-        def col(get) -> np.ndarray:
+        def col(get: Callable[[BrainConfig], float]) -> np.ndarray:
             return np.array([get(c) for c in configs], dtype=float)
 
         return cls(
@@ -145,7 +146,7 @@ class BatchBrain:
         self.n = n
         c = config
 
-        def arr(v) -> np.ndarray:
+        def arr(v: npt.ArrayLike) -> np.ndarray:
             return np.broadcast_to(np.asarray(v, dtype=float), (n,)).copy()
 
         self.kp, self.ki, self.kd = arr(c.kp_nm_rad), arr(c.ki_nm_rad_s), arr(c.kd_nm_s_rad)
@@ -186,17 +187,22 @@ class BatchBrain:
         self.wheel_speed_rad_s = np.zeros(n)
         self.drive_prev = np.zeros(n)  # the speed the driver was last given
         self.drive_change = np.zeros(n)  # its change per period, low-passed
-        self._bound_dt, self._bound = None, np.zeros(n)  # the current bound's, for one dt
+        self._bound_dt: float | None = None  # the current bound's, for one dt
+        self._bound = np.zeros(n)
         self.armed = np.ones(n, dtype=bool)
         self.held_s = np.zeros(n)
         self.torque_nm = np.zeros(n)
 
     # -- pieces of the loop -------------------------------------------------------------
 
-    def _estimate(self, lean_true, acc_x, acc_y, acc_z, gyro, dt: float) -> np.ndarray:
+    def _estimate(self, lean_true: np.ndarray | None, acc_x: np.ndarray | None,
+                  acc_y: np.ndarray | None, acc_z: np.ndarray | None, gyro: np.ndarray,
+                  dt: float) -> np.ndarray:
         kind = self.config.estimator
         if kind == "true":
             return np.asarray(lean_true, dtype=float)
+        # Every estimator but the true one is given the accelerometer (``update``).
+        assert acc_x is not None and acc_y is not None and acc_z is not None
         if not self.started:
             self.acc_x = np.array(acc_x, dtype=float)
             self.acc_y, self.acc_z = np.array(acc_y, dtype=float), np.array(acc_z, dtype=float)
@@ -206,18 +212,19 @@ class BatchBrain:
             self.acc_x = a * acc_x + b * self.acc_x
             self.acc_y = a * acc_y + b * self.acc_y
             self.acc_z = a * acc_z + b * self.acc_z
-        acc_angle = np.arctan2(self.acc_y, self.acc_z)
+        acc_angle: np.ndarray = np.arctan2(self.acc_y, self.acc_z)
         if kind == "gravity":
             return acc_angle
         if not self.started:
             return acc_angle
-        predicted = self.lean_rad + gyro * dt
+        predicted: np.ndarray = self.lean_rad + gyro * dt
         if kind == "gyro":
             return predicted
         norm = np.sqrt(self.acc_x**2 + self.acc_y**2 + self.acc_z**2)
         trusted = np.abs(norm - 1.0) <= self.window
         a = self.alpha
-        return np.where(trusted, a * predicted + (1.0 - a) * acc_angle, predicted)
+        blended: np.ndarray = np.where(trusted, a * predicted + (1.0 - a) * acc_angle, predicted)
+        return blended
 
     def _safety(self, dt: float) -> np.ndarray:
         lean = np.abs(self.lean_rad)
@@ -227,7 +234,8 @@ class BatchBrain:
         self.held_s = np.where(armed, np.where(trip, 0.0, self.held_s),
                                np.where(inside, self.held_s + dt, 0.0))
         rearm = inside & (self.held_s >= self.hold)
-        return (armed & ~trip) | rearm
+        armed_now: np.ndarray = (armed & ~trip) | rearm
+        return armed_now
 
     def torque_to_pins(self, torque_nm: np.ndarray, wheel_speed_rad_s: np.ndarray,
                        dt: float = math.inf) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -253,7 +261,8 @@ class BatchBrain:
         on = pwm > 0
         return (np.where(on & forward, 1, 0), np.where(on & ~forward, 1, 0), pwm)
 
-    def _pid(self, lean, rate, wheel, dt: float) -> np.ndarray:
+    def _pid(self, lean: np.ndarray, rate: np.ndarray, wheel: np.ndarray, dt: float
+             ) -> np.ndarray:
         a = dt / (dt + self.d_tau_s)
         self.derivative = self.derivative + a * (rate - self.derivative)
         ki = self.ki
@@ -267,9 +276,9 @@ class BatchBrain:
         out = self.kp * lean + ki * self.integral + self.kd * self.derivative + self.kw * wheel
         lim = self.torque_limit_nm
         self.saturated = np.abs(out) >= lim
-        out = np.minimum(np.maximum(out, -lim), lim)
-        self.last_out = out
-        return out
+        bounded: np.ndarray = np.minimum(np.maximum(out, -lim), lim)
+        self.last_out = bounded
+        return bounded
 
     def _reset_controller(self, mask: np.ndarray) -> None:
         if not mask.any():
@@ -280,7 +289,8 @@ class BatchBrain:
 
     # -- one pass -----------------------------------------------------------------------
 
-    def update(self, accel, gyro_x, encoder_count, dt: float, lean_true=None
+    def update(self, accel: Sequence[np.ndarray], gyro_x: np.ndarray, encoder_count: np.ndarray,
+               dt: float, lean_true: np.ndarray | None = None
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Raw counts in (``accel``: the accelerometer's x, y, z; ``gyro_x``; the encoder),
         (in1, in2, pwm) arrays out, as the scalar ``Brain.update``. The accelerometer's x

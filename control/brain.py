@@ -51,7 +51,7 @@ class BrainConfig:
     stop_mode: str = "coast"  # what the tilt cutoff puts on the bridge: coast or brake
 
 
-def make_estimator(p: EstimatorParams):
+def make_estimator(p: EstimatorParams) -> GravityAngle | GyroIntegrator | Complementary | Dcm:
     """The lean estimator named by ``p.kind``."""
     if p.kind == "gravity":
         return GravityAngle(p.accel_lowpass_alpha)
@@ -65,7 +65,9 @@ def make_estimator(p: EstimatorParams):
     raise ValueError(f"unknown estimator {p.kind!r}")
 
 
-def make_controller(p: ControllerParams, driver: TorqueDriver, lqr_gains):
+def make_controller(p: ControllerParams, driver: TorqueDriver,
+                    lqr_gains: tuple[float, float, float] | None
+                    ) -> Off | Seed | PidLean | StateFeedback:
     """The balance law named by ``p.kind``."""
     if p.kind == "off":
         return Off()

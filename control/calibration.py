@@ -23,8 +23,9 @@ One conversion for one bike and for many
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import cast, overload
 
 import numpy as np
 
@@ -44,7 +45,13 @@ class Calibration:
     gyro_bias: tuple[float, float, float] = (0.0, 0.0, 0.0)
     source: str = field(default="nominal", compare=False)
 
-    def accel_g(self, raw: Sequence[int]) -> tuple[float, float, float]:
+    @overload
+    def accel_g(self, raw: Sequence[int]) -> tuple[float, float, float]: ...
+    @overload
+    def accel_g(self, raw: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+
+    def accel_g(self, raw: Sequence[int] | Sequence[np.ndarray]
+                ) -> tuple[float, float, float] | tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Acceleration in g from raw counts: (Sensor − Bias)/Sensitivity per axis."""
         s, b = self.accel_sensitivity, self.accel_bias
         return ((raw[0] - b[0]) / s[0], (raw[1] - b[1]) / s[1], (raw[2] - b[2]) / s[2])
@@ -55,7 +62,12 @@ class Calibration:
         k = _GYRO_RAD_PER_LSB
         return ((raw[0] - b[0]) * k, (raw[1] - b[1]) * k, (raw[2] - b[2]) * k)
 
-    def gyro_x_rad_s(self, raw_x):
+    @overload
+    def gyro_x_rad_s(self, raw_x: float) -> float: ...
+    @overload
+    def gyro_x_rad_s(self, raw_x: np.ndarray) -> np.ndarray: ...
+
+    def gyro_x_rad_s(self, raw_x: float | np.ndarray) -> float | np.ndarray:
         """The roll rate alone (rad/s) from the gyro's x counts: ``gyro_rad_s``'s first axis."""
         return (raw_x - self.gyro_bias[0]) * _GYRO_RAD_PER_LSB
 
@@ -66,12 +78,16 @@ class Calibration:
         if not calibrations:
             raise ValueError("need at least one calibration")
 
-        def col(get) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-            return tuple(np.array([get(c)[k] for c in calibrations], dtype=float)  # type: ignore[return-value]
-                         for k in range(3))
+        def col(get: Callable[[Calibration], tuple[float, float, float]]
+                ) -> tuple[float, float, float]:
+            # Arrays of shape (N,) where one bike's floats stand: the fields' annotation
+            # names the scalar case, and the arithmetic is the same (module docstring).
+            return cast(tuple[float, float, float],
+                        tuple(np.array([get(c)[k] for c in calibrations], dtype=float)
+                              for k in range(3)))
 
         sources = {c.source for c in calibrations}
-        return cls(col(lambda c: c.accel_sensitivity), col(lambda c: c.accel_bias),  # type: ignore[arg-type]
+        return cls(col(lambda c: c.accel_sensitivity), col(lambda c: c.accel_bias),
                    col(lambda c: c.gyro_bias), source=sources.pop() if len(sources) == 1 else "mixed")
 
 

@@ -33,12 +33,19 @@ class RawSample(Protocol):
 
     Board axes: x along the roll axis (pointing to the rear), y across the frame, z up the
     frame. A lean that is positive turns the board positively about x.
+
+    The brain only reads a sample, so every member is read-only: a frozen record (sim/imu.py's
+    ``ImuSample``) is one.
     """
 
-    accel: tuple[int, int, int]
-    gyro: tuple[int, int, int]
-    mag: tuple[int, int, int]
-    encoder_count: int
+    @property
+    def accel(self) -> tuple[int, int, int]: ...
+    @property
+    def gyro(self) -> tuple[int, int, int]: ...
+    @property
+    def mag(self) -> tuple[int, int, int]: ...
+    @property
+    def encoder_count(self) -> int: ...
 
 
 @dataclass(frozen=True, slots=True)
