@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from app.core.params import LabParams, apply_patch, fields
+from app.core.params import FieldInfo, LabParams, apply_patch, fields
 from app.core.simbike import lqr_gains
 from control import analysis
 from control.analysis import TRUE_LEAN, DiscretePlant, Estimator, Law
@@ -110,5 +110,5 @@ def _min_kp(p: LabParams, hi: float | None) -> float:
                            estimator(p))
 
 
-def _kp_info():
+def _kp_info() -> FieldInfo:
     return {f.name: f for f in fields()}["controller.kp_nm_rad"]

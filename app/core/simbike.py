@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -39,7 +40,7 @@ def lqr_gains(p: LabParams) -> tuple[float, float, float]:
 
 
 @functools.lru_cache(maxsize=64)
-def lqr_design(p: LabParams) -> dict:
+def lqr_design(p: LabParams) -> dict[str, Any]:
     """The LQR gains for these parameters and the closed-loop poles they give (cached:
     every panel shows them, and a parameter set is frozen)."""
     a, b = linear_model(PlantParams.of(p.bike, p.motor))
@@ -103,7 +104,7 @@ class SimBike:
         self.calibration = calibration if calibration is not None else Calibration()
         self.seed = seed
         self.rng = rng if rng is not None else np.random.default_rng(seed)
-        self._rates_of: tuple = (None, 0.0, 0)
+        self._rates_of: tuple[LabParams | None, float, int] = (None, 0.0, 0)
 
     @classmethod
     def from_params(cls, params: LabParams, seed: int = 0, lean_deg: float = 0.0) -> SimBike:
@@ -143,7 +144,7 @@ class SimBike:
         plant.command(command.in1, command.in2, command.pwm)
         plant.advance(steps)
 
-    def _rates(self) -> tuple:
+    def _rates(self) -> tuple[LabParams | None, float, int]:
         """(params, dt_control, steps_per_control), worked out again whenever ``params`` is
         another object (a parameter set is frozen, so the pair cannot go stale): the hot
         path is spared two property calls a period."""
@@ -166,7 +167,8 @@ class SimBike:
             wheel_angle_rad=s.wheel_angle_rad, pwm_duty=s.pwm, in1=s.in1, in2=s.in2,
             motor_current_a=s.motor_current_a, motor_torque_nm=s.motor_torque_nm,
             torque_demand_nm=b.torque_demand_nm,
-            current_limited=limited if limited != limited else int(limited),  # NaN: unknown
+            # NaN: unknown, in a flag column annotated int (row.INTEGRAL reads the annotation)
+            current_limited=limited if limited != limited else int(limited),  # type: ignore[arg-type]
             push_force_n=push_n, armed=int(b.armed), fallen=int(s.fallen),
             watchdog=int(b.watchdog),
         )
@@ -187,7 +189,7 @@ class Summary:
     _sum_sq: float = field(default=0.0, repr=False)
     _n: int = field(default=0, repr=False)
 
-    def as_dict(self) -> dict:
+    def as_dict(self) -> dict[str, Any]:
         return {k: v for k, v in self.__dict__.items() if not k.startswith("_")}
 
 
@@ -198,7 +200,7 @@ def run(
     bike: SimBike,
     duration_s: float,
     pushes: Iterable[tuple[float, float]] = (),
-    on_record=None,
+    on_record: Callable[[Row], None] | None = None,
 ) -> Summary:
     """Run headless as fast as possible; pushes are (time_s, impulse_ns).
 

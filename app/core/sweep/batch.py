@@ -30,6 +30,7 @@ from app.core.simbike import SETTLE_BAND_DEG, brain_config
 from control.batch import ESTIMATORS, BatchBrain, BatchBrainConfig
 from control.calibration import Calibration
 from sim.batch import BatchPlant
+from sim.params import SensorParams
 
 METRICS = SWEEP_UNITS  # name -> unit of every metric a sweep reports
 SENSORS = ("ideal", "noisy", "true")
@@ -50,7 +51,7 @@ class BatchMetrics:
         return self.values[name]
 
 
-def _group_key(p: LabParams) -> tuple:
+def _group_key(p: LabParams) -> tuple[object, ...]:
     # Bikes that must step in the same loop: same rates, kind and estimator, and (for
     # the noisy sensors) the same sensor schedule and boot, so the same noise stream.
     s, e = p.sensors, p.estimator
@@ -82,15 +83,16 @@ def boot_calibrations(plant: BatchPlant, ps: Sequence[LabParams]) -> list[Calibr
     the gyro's bias averaged over the plant's held-still readings. The bikes of a group
     share the boot's settings (``_group_key``). Ideal sensors have no errors to measure:
     the nominal calibration."""
-    from app.core.experiments import run_calibration
-
     n = len(ps)
     if plant.ideal:
         return [Calibration()] * n
+    from app.core.experiments import run_calibration
+
     p0 = ps[0]
     if p0.estimator.accel_calibration == "factory":
+        assert plant.rng is not None  # a plant with noisy sensors has its generator
         cal_seed = int(plant.rng.integers(2**31))
-        measured: dict = {}
+        measured: dict[SensorParams, Calibration] = {}
         for p in ps:
             if p.sensors not in measured:
                 measured[p.sensors] = run_calibration(p, samples_per_position=200,
@@ -133,7 +135,7 @@ def run_batch(
     if n == 0:
         raise SweepError("no bikes to run")
     lean0 = np.broadcast_to(np.asarray(lean0_deg, dtype=float), (n,))
-    groups: dict[tuple, list[int]] = {}
+    groups: dict[tuple[object, ...], list[int]] = {}
     for i, p in enumerate(params):
         groups.setdefault(_group_key(p), []).append(i)
     out = {name: np.full(n, np.nan) for name in METRICS if name != "max_push_ns"}

@@ -12,8 +12,10 @@ import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any, TypeVar
 
 import numpy as np
+from pydantic import BaseModel
 
 from app.core.params import LabParams, ParamError, apply_patch, fields, unflatten
 from app.core.sweep.batch import METRICS, SweepError, max_push, run_batch
@@ -113,7 +115,10 @@ CROSS_RULE_FIELDS = frozenset({"physics.rate_hz", "controller.rate_hz", "safety.
 MOTOR_RULE_SECTIONS = frozenset({"bike", "motor", "physics", "controller"})
 
 
-def _with_value(model, path: list[str], value):
+_Model = TypeVar("_Model", bound=BaseModel)
+
+
+def _with_value(model: _Model, path: list[str], value: object) -> _Model:
     """A copy of a frozen model tree with one leaf replaced (no validation)."""
     head, *rest = path
     new = value if not rest else _with_value(getattr(model, head), rest, value)
@@ -194,7 +199,7 @@ def write_csv(result: SweepResult, path: str) -> None:
         for iy in range(result.y.n if result.y else 1):
             for ix in range(result.x.n):
                 key = (iy, ix) if result.y else (ix,)
-                row: list = [f"{xs[ix]:.6g}"]
+                row: list[str] = [f"{xs[ix]:.6g}"]
                 if result.y:
                     row.append(f"{result.y.values[iy]:.6g}")
                 for m in names:
@@ -205,7 +210,7 @@ def write_csv(result: SweepResult, path: str) -> None:
 
 def flat_value(p: LabParams, name: str) -> float:
     """The value of the field named ``name`` (dotted, as an axis names it) in ``p``."""
-    node = p
+    node: Any = p
     for part in name.split("."):
         node = getattr(node, part)
     return float(node)

@@ -9,7 +9,9 @@ app/core/analysis.py. matplotlib is imported on first use.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
+from typing import IO, TYPE_CHECKING
 
 import numpy as np
 
@@ -18,6 +20,9 @@ from app.core.params import LabParams
 from app.core.simbike import lqr_gains
 from app.core.sweep.batch import METRICS, SweepError
 from app.core.sweep.grid import Axis, SweepResult, flat_value
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 
 def metric_label(name: str) -> str:
@@ -31,7 +36,8 @@ def axis_label(axis: Axis) -> str:
     return f"{axis.name} ({axis.unit})" if axis.unit else axis.name
 
 
-def render_png(result: SweepResult, metric: str, path_or_file, marker: tuple[float, float] | None = None,
+def render_png(result: SweepResult, metric: str, path_or_file: str | os.PathLike[str] | IO[bytes],
+               marker: tuple[float, float] | None = None,
                size_in: tuple[float, float] = (7.0, 5.2), dpi: int = 100) -> None:
     """A labelled heat map of ``metric`` (or a curve for a 1-D sweep): axes with units, a
     colour bar, the parameter set's own values marked (or ``marker``), and the m·g·l line
@@ -63,6 +69,7 @@ class MapPicture:
     def cell_box(self, ix: int, iy: int) -> tuple[int, int, int, int]:
         """(c0, r0, c1, r1) pixel box of a cell."""
         x, y = self.result.x, self.result.y
+        assert y is not None  # a map picture has two axes (``map_picture``)
         dx = (x.hi - x.lo) / (x.n - 1)
         dy = (y.hi - y.lo) / (y.n - 1)
         cx, cy = x.values[ix], y.values[iy]
@@ -95,7 +102,7 @@ class MapPicture:
         return img
 
 
-def _figure_rgb(fig) -> np.ndarray:
+def _figure_rgb(fig: Figure) -> np.ndarray:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     canvas = FigureCanvasAgg(fig)
@@ -125,14 +132,16 @@ def map_picture(result: SweepResult, metric: str, size_px: tuple[int, int] = (56
     return MapPicture(rgb, (float(c0), float(c1)), (float(h - r0), float(h - r1)), result)
 
 
-def _draw_map(fig, result: SweepResult, metric: str, marker, title_size: int = 9,
+def _draw_map(fig: Figure, result: SweepResult, metric: str, marker: tuple[float, float] | None,
+              title_size: int = 9,
               show_current: bool = True) -> None:
     if metric not in result.metrics:
         raise SweepError(f"metric {metric!r} was not computed")
     z = result.metrics[metric]
     ax = fig.add_subplot()
     x, y = result.x, result.y
-    base = (flat_value(result.base, x.name), flat_value(result.base, y.name) if y else None)
+    # The parameter set's own point (y's value read only where there is a y axis).
+    base = (flat_value(result.base, x.name), flat_value(result.base, y.name) if y else math.nan)
     if marker is not None:
         base = marker
     mgl = result.base.bike.gravity_moment_nm
