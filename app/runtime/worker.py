@@ -18,6 +18,8 @@ plain ``InProcessRunner`` objects. For each bike the server holds a ``WorkerRunn
 The worker exits when the server stops it, and on its own when the server dies (its end
 of the command pipe closes, or its parent process is gone). To the server the ``Worker``
 is the loop that steps its bikes (``app.runtime.loop.BikeLoop``: start, stop, ``stats``).
+Both sides of the pipe live here (a little over 400 lines), so that a change to what one
+sends is read beside what the other expects.
 """
 
 from __future__ import annotations
