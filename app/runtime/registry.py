@@ -96,7 +96,7 @@ class SessionRegistry:
         return s
 
     def attach(self, session) -> None:
-        """Make ``session`` (e.g. the real robot) reachable by its id, for operators' views."""
+        """Make ``session`` (e.g. the real robot) reachable by its id, for the teacher's views."""
         with self._lock:
             if session.id in self._sessions:
                 raise ValueError(f"a session {session.id!r} already exists")
