@@ -32,7 +32,8 @@ def fmt(v: Any, digits: int = 3) -> str:
     return str(v)
 
 
-def namespace(params: LabParams, inputs: dict[str, Any], run: dict[str, Any] | None) -> dict:
+def namespace(params: LabParams, inputs: dict[str, Any], run: dict[str, Any] | None
+              ) -> dict[str, Any]:
     ns: dict[str, Any] = {f"params.{k}": v for k, v in flatten(params.model_dump()).items()}
     ns.update({f"derived.{k}": v for k, v in params.derived().items()})
     ns.update({f"input.{k}": v for k, v in inputs.items()})
@@ -59,7 +60,8 @@ def evaluate_check(check: Check, ns: dict[str, Any]) -> dict[str, Any]:
     """{label, passed, value, target, message}: what is off, in numbers."""
     label, unit, d = check.label, (" " + check.unit if check.unit else ""), check.digits
 
-    def ev(x):
+    def ev(x: str | float | int | bool | None) -> Any:
+        assert x is not None  # Check's validator requires the operand of its rule
         return Expr.parse(x).evaluate(ns) if not isinstance(x, bool) else x
 
     try:

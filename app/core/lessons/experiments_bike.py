@@ -16,7 +16,8 @@ import numpy as np
 from app.core import experiments
 from app.core.lessons.result import RunResult, thin, with_patch
 from app.core.params import LabParams, apply_patch
-from app.core.simbike import SimBike, brain_config, lqr_design, run
+from app.core.row import Row
+from app.core.simbike import SimBike, Summary, brain_config, lqr_design, run
 from control.brain import Brain
 from control.controllers import Estimate, Seed
 from sim.imu import Gy80, ImuSample
@@ -28,7 +29,7 @@ DEG = math.pi / 180.0
 
 # ---- 1: the inverted pendulum falls ----------------------------------------------------
 def drop(params: LabParams, lean0_deg: float = 5.0, lean1_deg: float = 30.0,
-         other: dict | None = None) -> RunResult:
+         other: dict[str, Any] | None = None) -> RunResult:
     """Controller off, released at rest at ``lean0_deg``: the time to reach ``lean1_deg``
     (and, with ``other``, the same for the bike with that patch, for comparison)."""
     p = with_patch(params, {"controller": {"kind": "off"}})
@@ -65,13 +66,14 @@ def drop(params: LabParams, lean0_deg: float = 5.0, lean1_deg: float = 30.0,
 
 # ---- runs of the whole bike ------------------------------------------------------------
 def _stand(params: LabParams, seconds: float, lean0_deg: float = 0.0,
-           pushes: tuple[tuple[float, float], ...] = (), seed: int = 3) -> tuple[Any, dict]:
+           pushes: tuple[tuple[float, float], ...] = (), seed: int = 3
+           ) -> tuple[Summary, dict[str, list[float]]]:
     bike = SimBike.from_params(params, seed=seed, lean_deg=lean0_deg)
     t: list[float] = []
     lean: list[float] = []
     wheel: list[float] = []
 
-    def on(r) -> None:
+    def on(r: Row) -> None:
         t.append(r.t_s)
         lean.append(r.lean_deg)
         wheel.append(r.wheel_speed_rad_s)
@@ -81,7 +83,7 @@ def _stand(params: LabParams, seconds: float, lean0_deg: float = 0.0,
 
 
 def stand(params: LabParams, seconds: float = 10.0, lean0_deg: float = 2.0,
-          patch: dict | None = None) -> RunResult:
+          patch: dict[str, Any] | None = None) -> RunResult:
     """The student's bike released at ``lean0_deg``: does it stand ``seconds``?"""
     p = with_patch(params, patch)
     s, rec = _stand(p, seconds, lean0_deg)
@@ -103,7 +105,7 @@ def stand(params: LabParams, seconds: float = 10.0, lean0_deg: float = 2.0,
 
 
 def stand_two(params: LabParams, seconds: float = 30.0, lean0_deg: float = 0.0,
-              other: dict | None = None) -> RunResult:
+              other: dict[str, Any] | None = None) -> RunResult:
     """The student's bike and the same bike with ``other`` applied, side by side."""
     a = stand(params, seconds, lean0_deg)
     b = stand(params, seconds, lean0_deg, patch=other)
@@ -198,7 +200,7 @@ def estimator_bench(params: LabParams, seconds: float = 8.0) -> RunResult:
     bike = SimBike.from_params(base, seed=11, lean_deg=0.0)
     pushes = [(1.5, 0.03), (3.0, -0.04), (4.5, 0.03), (6.0, -0.03)]
 
-    def brain_for(patch: dict) -> Brain:
+    def brain_for(patch: dict[str, Any]) -> Brain:
         p = apply_patch(params, {"estimator": patch}) if patch else params
         return Brain(brain_config(p, bike.calibration))
 

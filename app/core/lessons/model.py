@@ -230,7 +230,7 @@ def parse_lesson_text(text: str, filename: str) -> Lesson:
         raise LessonError(f"{filename}: {loc}: {e['msg']}{more}") from None
 
 
-def _where(data: Any, loc: tuple) -> str:
+def _where(data: Any, loc: tuple[int | str, ...]) -> str:
     """A pydantic location as a reader finds it: steps[2] 'Run the drop'.checks[0].target."""
     out = ""
     node = data
