@@ -170,7 +170,7 @@ def test_each_client_shows_its_own_session():
         b = Probe(rig.port)
         try:
             b.wait_for(lambda _: b.lean_deg() is not None)
-            rig.sessions[1].push(0.08)  # about 2.5° of swing
+            rig.sessions[1].push(0.06)  # about 3° of swing
             b.wait_for(lambda _: (lean := b.lean_deg()) is not None and lean > 1.0,
                        timeout=3.0)
             assert abs(a.lean_deg()) < 0.5

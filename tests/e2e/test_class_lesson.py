@@ -131,8 +131,7 @@ def test_a_whole_lesson_with_three_students(chromium, server):
     ben = new_page(None, context=ben_ctx)
     open_lab(ben, f"{url}/lab/")
     ben.get_by_text("Challenge from your teacher").first.wait_for()
-    # 0.06 N·s: over the challenge's 0.05 and well inside what Kp 3.5 catches (the panel's
-    # default 0.08 N·s is near its edge: the bike falls from it about one time in three).
+    # 0.06 N·s: over the challenge's 0.05 and well inside what Kp 3.5 catches.
     box = control_box(ben, "Push (N·s)")
     type_into(ben, box, "0.06")
     box.press("Enter")

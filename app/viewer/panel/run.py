@@ -4,8 +4,8 @@ Each action is the session's own (``pause``, ``single_step``, ``set_speed``, ``p
 ``reset``); a refusal shows as a message, never as an exception into viser. The Speed box
 always shows the speed in force (written back after every change, refused or not).
 
-The default push (0.08 N·s at the axle) swings the default bike about 2.5° and back: a
-swing you can see, below the 0.09 N·s it can just catch.
+The default push (0.06 N·s at the axle) swings the default bike about 3° and back: a
+swing you can see, below the 0.075 N·s it can just catch with its current held within 2 A.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from app.runtime.status import headline
 from app.viewer.panel.camera import CameraControls
 from app.viewer.panel.parameters import set_text, sync_control
 
-DEFAULT_PUSH_NS = 0.08
+DEFAULT_PUSH_NS = 0.06
 STANDING_WHEEL_RAD_S = 10.0  # a steady wheel speed beyond this, balanced, is explained
 
 # The document's S1–S4 table.
@@ -102,8 +102,8 @@ class RunControls:
             self.speed.on_update(guard(self._on_speed))
             self.push_size = gui.add_slider(
                 "Push (N·s)", 0.005, bounds(Push, "impulse_ns")[1], 0.005, DEFAULT_PUSH_NS,
-                hint="Impulse of a shove at the axle: 0.08 N·s swings the bike about 2.5°; "
-                "about 0.09 N·s is the most the default bike can catch.")
+                hint="Impulse of a shove at the axle: 0.06 N·s swings the bike about 3°; "
+                "about 0.075 N·s is the most the default bike can catch.")
             self.push_buttons = gui.add_button_group(
                 "Push", ("◀ Left", "Right ▶"),
                 hint="Shove the bike sideways at the wheel axle.")
