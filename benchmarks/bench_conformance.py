@@ -4,7 +4,7 @@ Starts a lab on a free loopback port (the teacher's token required, loopback not
 as the test does), runs schemathesis with the test's settings (every check; the examples,
 coverage, fuzzing and stateful phases; a fixed seed; ``--max-examples`` per operation)
 ``--runs`` times, and prints each run's case count, failures and wall time, then the
-median time. The suite's run is ``tests/app/test_openapi_conformance.py``.
+median time. The suite's run is ``tests/app/web/test_openapi_conformance.py``.
 
     .venv/bin/python benchmarks/bench_conformance.py --runs 3
 """
@@ -27,7 +27,7 @@ from conftest import start_live_server  # noqa: E402
 
 TOKEN = "Zq8-tR4v_Lm2xW9pKc7Nd3Yh"
 ST = Path(sys.executable).with_name("st")
-CONFIG = ROOT / "tests" / "app" / "schemathesis.toml"
+CONFIG = ROOT / "tests" / "app" / "web" / "schemathesis.toml"
 
 
 def main() -> int:

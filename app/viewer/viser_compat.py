@@ -15,7 +15,7 @@ does without, or reads as unknown, and never trusts what it could not read.
 - ``close_client`` closes one client's WebSocket with a code and reason, through the same
   connection's ``close`` and ``loop``; if they moved, nothing is closed.
 
-``tests/app/test_viser_compat.py`` holds each to the viser installed (the fast path is
+``tests/app/viewer/test_viser_compat.py`` holds each to the viser installed (the fast path is
 taken, the marks arrive at a client, the path is read back), so an upgrade that moves
 any of them fails a test rather than quietly taking the fallback.
 """

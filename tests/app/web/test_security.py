@@ -38,7 +38,7 @@ from app.web.settings import Settings, SettingsError
 TOKEN = "Vx3-kQ8pL_m2ZtR7wN5cYb4H"
 EVIL = "http://evil.example"
 KP = "controller.kp_nm_rad"
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = Path(__file__).resolve().parents[3]
 
 
 @pytest.fixture(scope="module")
