@@ -1,7 +1,8 @@
 """The host side of the robot's serial protocol (docs/protocol.md), over pyserial.
 
 ``serial_for_url`` takes a device path (a real robot, or fakebot's pseudo-terminal) or
-``socket://HOST:PORT`` (fakebot on TCP).
+``socket://HOST:PORT`` (fakebot on TCP). Over 400 lines on purpose: the guarantees below
+are one client's, sharing its sequence numbers, retries and reader thread.
 
 What it guarantees:
 - ``connect()`` waits for READY, says ``HELLO s 2`` (a robot of another protocol version
