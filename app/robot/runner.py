@@ -46,18 +46,7 @@ from typing import Any
 
 import numpy as np
 
-from app.core.actions import (
-    Action,
-    Calibrate,
-    Pause,
-    Push,
-    Reset,
-    Resume,
-    SetCalibration,
-    SetParams,
-    Speed,
-    Step,
-)
+from app.core import actions
 from app.core.params import LabParams, ParamError, apply_patch, field_index, flatten, unflatten
 from app.core.row import Row
 from app.core.simbike import brain_config
@@ -90,13 +79,13 @@ HOST_SECTIONS = ("estimator.", "controller.")  # the server's brain in passthrou
 
 _REAL_TIME = "a real robot runs in real time: it cannot be paused"
 _SELF_CAL = "the robot calibrates itself (CAL over serial); nothing was changed"
-REFUSALS: Mapping[type[Action], str] = {
-    Push: "a real robot cannot be pushed from here: give it a nudge by hand",
-    Reset: "a real robot cannot be stood up from here: stand it up by hand "
+REFUSALS: Mapping[type[actions.Action], str] = {
+    actions.Push: "a real robot cannot be pushed from here: give it a nudge by hand",
+    actions.Reset: "a real robot cannot be stood up from here: stand it up by hand "
            "(or use the robot's mode: stop, then tune)",
-    Pause: _REAL_TIME, Resume: _REAL_TIME, Step: _REAL_TIME,
-    Speed: "a real robot runs in real time: its speed is 1×",
-    SetCalibration: _SELF_CAL, Calibrate: _SELF_CAL,
+    actions.Pause: _REAL_TIME, actions.Resume: _REAL_TIME, actions.Step: _REAL_TIME,
+    actions.Speed: "a real robot runs in real time: its speed is 1×",
+    actions.SetCalibration: _SELF_CAL, actions.Calibrate: _SELF_CAL,
 }
 
 
@@ -104,7 +93,7 @@ class SerialRunner:
     """One real robot over a serial link; ``session`` shows and tunes it like a bike."""
 
     kind = "serial"
-    capabilities: frozenset[type[Action]] = frozenset({SetParams})
+    capabilities: frozenset[type[actions.Action]] = frozenset({actions.SetParams})
     refusals = REFUSALS
     paused = False  # a real robot keeps its own time, at 1×
     speed = 1.0
@@ -155,8 +144,8 @@ class SerialRunner:
             self._reset_display()
         return self.calibration
 
-    def apply(self, command: Action) -> LabParams:
-        if not isinstance(command, SetParams):
+    def apply(self, command: actions.Action) -> LabParams:
+        if not isinstance(command, actions.SetParams):
             raise TypeError(f"not a command the robot takes: {command!r}")
         current = flatten(self.params.model_dump())
         changed = {k: v for k, v in flatten(command.params.model_dump()).items()

@@ -21,17 +21,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from app.core.actions import (
-    Action,
-    Pause,
-    Push,
-    Reset,
-    Resume,
-    SetCalibration,
-    SetParams,
-    Speed,
-    Step,
-)
+from app.core import actions
 from app.core.params import LabParams
 from app.core.simbike import SimBike, boot_calibration, brain_config
 from app.runtime.status import SIMULATED, LinkInfo
@@ -40,8 +30,9 @@ from control.calibration import Calibration
 from sim.plant import SimPlant
 
 BODY_SECTIONS = ("bike", "motor", "sensors", "physics")
-SIM_COMMANDS: frozenset[type[Action]] = frozenset(
-    {Push, Reset, Pause, Resume, Step, Speed, SetParams, SetCalibration})
+SIM_COMMANDS: frozenset[type[actions.Action]] = frozenset(
+    {actions.Push, actions.Reset, actions.Pause, actions.Resume, actions.Step, actions.Speed,
+     actions.SetParams, actions.SetCalibration})
 
 
 class RowSink(Protocol):
@@ -67,8 +58,8 @@ class Runner(Protocol):
     registry and the Lab compose them in that order); a runner never builds a Session."""
 
     kind: str  # "in_process", "worker" or "serial"
-    capabilities: frozenset[type[Action]]
-    refusals: Mapping[type[Action], str]  # why each other command cannot be done
+    capabilities: frozenset[type[actions.Action]]
+    refusals: Mapping[type[actions.Action], str]  # why each other command cannot be done
 
     @property
     def params(self) -> LabParams:
@@ -85,7 +76,7 @@ class Runner(Protocol):
     def start(self, sink: RowSink) -> Calibration:
         """Begin delivering rows to ``sink`` (the first at once, where there is one)."""
 
-    def apply(self, command: Action) -> Any:
+    def apply(self, command: actions.Action) -> Any:
         """Carry out one command (one of ``capabilities``); Reset answers the calibration,
         SetParams may answer the parameters really in force."""
 
@@ -109,7 +100,7 @@ class InProcessRunner:
 
     kind = "in_process"
     capabilities = SIM_COMMANDS
-    refusals: Mapping[type[Action], str] = {}
+    refusals: Mapping[type[actions.Action], str] = {}
 
     def __init__(self, params: LabParams | None = None, seed: int = 0,
                  lean_deg: float = 2.0) -> None:
@@ -154,25 +145,25 @@ class InProcessRunner:
                     sink.put(bike.row().values())
         return n
 
-    def apply(self, command: Action) -> Any:
+    def apply(self, command: actions.Action) -> Any:
         with self.lock:
             match command:
-                case Push(impulse_ns=j, height_m=h):
+                case actions.Push(impulse_ns=j, height_m=h):
                     self.bike.plant.push(j, h)
-                case Reset(lean_deg=lean):
+                case actions.Reset(lean_deg=lean):
                     return self._reset(lean)
-                case Pause():
+                case actions.Pause():
                     self.paused = True
-                case Resume():
+                case actions.Resume():
                     self.paused = False
-                case Step(periods=n):
+                case actions.Step(periods=n):
                     self.paused = True
                     self._step_requests += n
-                case Speed(speed=v):
+                case actions.Speed(speed=v):
                     self.speed = v
-                case SetParams(params=p):
+                case actions.SetParams(params=p):
                     self._install(p)
-                case SetCalibration(calibration=c):
+                case actions.SetCalibration(calibration=c):
                     self.bike.calibration = c
                     self.bike.brain.configure(brain_config(self.bike.params, c))
                 case _:

@@ -23,18 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from app.core.actions import (
-    Action,
-    Pause,
-    Push,
-    Reset,
-    Resume,
-    SetCalibration,
-    SetParams,
-    Speed,
-    Step,
-    checked,
-)
+from app.core import actions
 from app.core.params import LabParams, apply_patch
 from app.core.row import FIELDS, INDEX, Row
 from app.runtime.runner import Runner
@@ -156,7 +145,7 @@ class Session:
     def dt_control(self) -> float:
         return 1.0 / self.params.controller.rate_hz
 
-    def _apply(self, command: Action) -> Any:
+    def _apply(self, command: actions.Action) -> Any:
         kind = type(command)
         if kind not in self.runner.capabilities:
             raise Unsupported(self.runner.refusals.get(
@@ -176,7 +165,7 @@ class Session:
 
     def push(self, impulse_ns: float, height_m: float | None = None) -> None:
         """A shove of ``impulse_ns`` N·s (positive to the left) at the axle or ``height_m``."""
-        command = checked(Push, impulse_ns=impulse_ns, height_m=height_m)
+        command = actions.checked(actions.Push, impulse_ns=impulse_ns, height_m=height_m)
         with self.lock:
             self._notify_on_row = True  # listeners hear of it with the first row that has it
             try:
@@ -188,7 +177,7 @@ class Session:
 
     def reset(self, lean_deg: float = 0.0) -> None:
         """Stand the bike up at ``lean_deg`` and reboot its brain (gyro recalibrated)."""
-        command = checked(Reset, lean_deg=lean_deg)
+        command = actions.checked(actions.Reset, lean_deg=lean_deg)
         with self.lock:
             calibration = self._apply(command)
             if calibration is not None:
@@ -197,23 +186,23 @@ class Session:
 
     def pause(self) -> None:
         with self.lock:
-            self._apply(Pause())
+            self._apply(actions.Pause())
         self.notify()
 
     def resume(self) -> None:
         with self.lock:
-            self._apply(Resume())
+            self._apply(actions.Resume())
         self.notify()
 
     def single_step(self, periods: int = 1) -> None:
         """While paused, advance exactly ``periods`` control periods."""
-        command = checked(Step, periods=periods)
+        command = actions.checked(actions.Step, periods=periods)
         with self.lock:
             self._apply(command)
         self.notify()
 
     def set_speed(self, speed: float) -> None:
-        command = checked(Speed, speed=speed)
+        command = actions.checked(actions.Speed, speed=speed)
         with self.lock:
             self._apply(command)
         self.notify()
@@ -223,7 +212,7 @@ class Session:
         if not isinstance(calibration, Calibration):
             raise ValueError("a calibration must be a Calibration")
         with self.lock:
-            self._apply(SetCalibration(calibration=calibration))
+            self._apply(actions.SetCalibration(calibration=calibration))
             self.calibration = calibration
         self.notify()
 
@@ -352,7 +341,7 @@ class Session:
     def _install(self, new: LabParams) -> LabParams:
         if new == self.params:
             return new
-        in_force = self._apply(SetParams(params=new))
+        in_force = self._apply(actions.SetParams(params=new))
         new = in_force if isinstance(in_force, LabParams) else new
         if new != self.params:
             self.params = new
