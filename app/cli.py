@@ -13,10 +13,11 @@ A bad flag or value gets a one-line message on stderr and exit status 2.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
 
 from app.core.actions import Push, Reset, bounds
 from app.core.params import LabParams, ParamError, fields, flatten, with_assignments
@@ -159,8 +160,26 @@ def cmd_params(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_simulate(args: argparse.Namespace) -> int:
+@contextlib.contextmanager
+def csv_rows(path: str | None, prog: str,
+             error: type[Exception] = UsageError) -> Iterator[Callable[..., None] | None]:
+    """A headless run's ``--csv FILE``: an ``on_record`` writing each row to FILE, closed
+    when the block ends (None without a FILE); a FILE that cannot be written raises
+    ``error`` (the caller's usage error) naming it."""
     from app.core.row import csv_recorder
+
+    if not path:
+        yield None
+        return
+    try:
+        handle = open(path, "w", newline="")  # noqa: SIM115 - closed by the with below
+    except OSError as exc:
+        raise error(f"{prog}: cannot write {path}: {exc.strerror}") from None
+    with handle:
+        yield csv_recorder(handle)
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
     from app.core.simbike import SimBike, run
 
     extra = []
@@ -170,20 +189,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         extra.append(f"estimator.kind={args.estimator}")
     params = _params(args.set, extra)
     bike = SimBike.from_params(params, seed=args.seed, lean_deg=args.lean0_deg)
-    if args.csv:
-        try:
-            handle = open(args.csv, "w", newline="")  # noqa: SIM115 - closed below
-        except OSError as exc:
-            raise UsageError(f"bikelab simulate: cannot write {args.csv}: {exc.strerror}") from None
-        on_record = csv_recorder(handle)
-    else:
-        handle = None
-        on_record = None
-    try:
+    with csv_rows(args.csv, "bikelab simulate") as on_record:
         summary = run(bike, args.duration, args.push, on_record=on_record)
-    finally:
-        if handle:
-            handle.close()
     print(json.dumps(summary.as_dict(), indent=2))
     return 0
 

@@ -11,10 +11,7 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
-import os
-import socket
 import sys
 import time
 from pathlib import Path
@@ -84,22 +81,11 @@ def run_from_args(args: argparse.Namespace, params, usage_error) -> int:
 
 
 def _headless(bike, args, usage_error) -> int:
-    from app.core.row import csv_recorder
+    from app.cli import csv_rows
     from app.core.simbike import run
 
-    handle = None
-    on_record = None
-    if args.csv:
-        try:
-            handle = open(args.csv, "w", newline="")  # noqa: SIM115 - closed below
-        except OSError as exc:
-            raise usage_error(f"bikelab pil: cannot write {args.csv}: {exc.strerror}") from None
-        on_record = csv_recorder(handle)
-    try:
+    with csv_rows(args.csv, "bikelab pil", usage_error) as on_record:
         summary = run(bike, args.duration, args.push, on_record=on_record)
-    finally:
-        if handle:
-            handle.close()
     if args.eeprom:
         try:
             args.eeprom.write_bytes(bike.board.eeprom())
@@ -117,73 +103,14 @@ def _headless(bike, args, usage_error) -> int:
     return 0
 
 
-class _Pty:
-    def __init__(self) -> None:
-        from app.robot.fakebot.transports import open_raw_pty
-
-        self.master, self.slave, self.url = open_raw_pty()
-
-    def read(self) -> bytes:
-        try:
-            return os.read(self.master, 4096)
-        except (BlockingIOError, OSError):
-            return b""
-
-    def write(self, data: bytes) -> None:
-        with contextlib.suppress(BlockingIOError, OSError):
-            os.write(self.master, data)
-
-    def close(self) -> None:
-        for fd in (self.master, self.slave):
-            with contextlib.suppress(OSError):
-                os.close(fd)
-
-
-class _Tcp:
-    def __init__(self, host: str, port: int) -> None:
-        self.server = socket.create_server((host, port))
-        self.server.setblocking(False)
-        self.url = f"socket://{host}:{self.server.getsockname()[1]}"
-        self.client: socket.socket | None = None
-
-    def read(self) -> bytes:
-        with contextlib.suppress(BlockingIOError):
-            conn, _ = self.server.accept()
-            if self.client:
-                self.client.close()
-            conn.setblocking(False)
-            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            self.client = conn
-        if self.client is None:
-            return b""
-        try:
-            data = self.client.recv(4096)
-        except BlockingIOError:
-            return b""
-        except OSError:
-            data = b""
-        if not data:
-            self.client.close()
-            self.client = None
-        return data
-
-    def write(self, data: bytes) -> None:
-        if self.client is not None:
-            with contextlib.suppress(BlockingIOError, OSError):
-                self.client.sendall(data)
-
-    def close(self) -> None:
-        if self.client:
-            self.client.close()
-        self.server.close()
-
-
 RESTAND_AFTER_S = 2.0
 
 
 def _serve(bike, args, pil, usage_error) -> int:
+    from app.robot.fakebot.transports import Pty, Tcp
+
     try:
-        link = _Pty() if args.pty else _Tcp(args.host, args.tcp)
+        link = Pty() if args.pty else Tcp(args.host, args.tcp)
     except OSError as exc:
         raise usage_error(f"bikelab pil: cannot open the port: {exc.strerror or exc}") from None
     saved = bike.board.eeprom()
@@ -192,6 +119,7 @@ def _serve(bike, args, pil, usage_error) -> int:
 
     def period() -> bool:
         nonlocal saved
+        link.poll_connect()  # a new client replaces the old one; the board runs on
         data = link.read()
         if data:
             bike.board.write(data)
