@@ -1,5 +1,5 @@
-"""Shared test helpers: ``wait_for``, and a real uvicorn + viser server on 127.0.0.1, on
-free ports.
+"""Shared test helpers: ``wait_for``, a real uvicorn + viser server on 127.0.0.1, on
+free ports, and a started bikes' worker process (the ``worker`` fixture).
 
 The web layer is imported only when a server is started, so the tests of sim/ and control/
 do not depend on app/ importing cleanly."""
@@ -108,3 +108,14 @@ def server_factory():
     yield start
     for srv in started:
         srv.stop()
+
+
+@pytest.fixture(scope="module")
+def worker():
+    """A started bikes' worker process (``app.runtime.worker``), stopped after the module."""
+    from app.runtime.worker import Worker
+
+    w = Worker()
+    w.start()
+    yield w
+    w.stop()

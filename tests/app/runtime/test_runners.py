@@ -22,7 +22,6 @@ from app.runtime.loop import RealTimeLoop
 from app.runtime.runner import InProcessRunner, Runner
 from app.runtime.session import Session, Unsupported
 from app.runtime.status import Status, render
-from app.runtime.worker import Worker
 from control.calibration import Calibration
 
 KINDS = ("in_process", "worker", "serial")
@@ -36,14 +35,6 @@ class Rig:
     kind: str
     session: Session
     extra: Any = None  # the fakebot and serial runner, for the robot
-
-
-@pytest.fixture(scope="module")
-def worker():
-    w = Worker()
-    w.start()
-    yield w
-    w.stop()
 
 
 @pytest.fixture(params=KINDS)

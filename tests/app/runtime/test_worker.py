@@ -10,19 +10,10 @@ import textwrap
 import time
 
 import httpx
-import pytest
 from conftest import wait_for
 
 from app.runtime.session import Session
 from app.runtime.worker import Worker
-
-
-@pytest.fixture(scope="module")
-def worker():
-    w = Worker()
-    w.start()
-    yield w
-    w.stop()
 
 
 def test_state_advances_never_ahead_of_real_time(worker):
