@@ -18,6 +18,7 @@ import json
 import math
 import sys
 from collections.abc import Callable, Iterator, Sequence
+from typing import NoReturn
 
 from app.core.actions import Push, Reset, bounds
 from app.core.params import LabParams, ParamError, fields, flatten, with_assignments
@@ -28,7 +29,7 @@ class UsageError(Exception):
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, not argparse's usage dump
+    def error(self, message: str) -> NoReturn:  # one line, not argparse's usage dump
         raise UsageError(f"{self.prog}: {message}")
 
 

@@ -8,7 +8,7 @@ them to its runner as its commands. ``checked`` builds one from loose values, or
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
@@ -92,7 +92,10 @@ def bounds(model: type[Action], name: str) -> tuple[float, float]:
     return float(lo), float(hi)
 
 
-def checked(model: type[Action], **values: Any) -> Action:
+_A = TypeVar("_A", bound="Action")
+
+
+def checked(model: type[_A], **values: Any) -> _A:
     """``model(**values)``, or ActionError in one line naming the field and its bounds."""
     try:
         return model(**values)

@@ -1,7 +1,9 @@
 """The robot's serial protocol: frames, CRC, a streaming parser and the message types.
 
 Pure code: no I/O, no clock. The robot (firmware/core/robot.cpp and wire.cpp), the fakebot
-and the host client all speak it; docs/protocol.md is the specification.
+and the host client all speak it; docs/protocol.md is the specification. Over 400 lines
+on purpose: the framing, the parser and every message type are the one specification the
+firmware, the fakebot and the host are held to, and they change together.
 
 A frame is one line of printable text::
 
@@ -23,6 +25,7 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import dataclass, field
+from typing import cast
 
 MAX_LINE = 120
 """Most bytes in a line, CRC and newline included; longer lines are dropped."""
@@ -456,7 +459,8 @@ def message(frame: Frame) -> Message | None:
             ints = _ints(a[5:9], 4)
             if None in nums or ints is None or not a[0].isdigit() or a[9] not in MODES:
                 return None
-            return Telemetry(s, int(a[0]), *nums, ints[0], ints[1], ints[2],  # type: ignore[arg-type]
+            f = cast(list[float], nums)  # None is not among them (just above)
+            return Telemetry(s, int(a[0]), f[0], f[1], f[2], f[3], ints[0], ints[1], ints[2],
                              bool(ints[3]), a[9])
         if v == "RAW":
             n = _ints(a, 14)

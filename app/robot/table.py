@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass, replace
+from typing import cast
 
 from app.core.params import FieldInfo, fields
 
@@ -66,7 +67,8 @@ class RobotField:
 
 def robot_fields() -> list[RobotField]:
     """The robot's parameters, in table order (the firmware's index order)."""
-    held = sorted((f for f in fields() if f.firmware is not None), key=lambda f: f.firmware)
+    held = sorted((f for f in fields() if f.firmware is not None),
+                  key=lambda f: cast(int, f.firmware))  # None left out just before
     if [f.firmware for f in held] != list(range(len(held))):
         raise TypeError("the schema's firmware indices must run 0, 1, 2, ... without gaps")
     out = []

@@ -51,7 +51,7 @@ class SessionRegistry:
         self.live_connections: dict[str, int] = {}
         # Sessions found by id only (a real robot on a serial link): not stepped by the
         # loop, not listed or reaped, never a visitor's own bike.
-        self._attached: dict[str, object] = {}
+        self._attached: dict[str, Session] = {}
 
     def _compose(self, params: LabParams, seed: int, session_id: str | None = None) -> Session:
         """A bike: its runner first, then the Session over it (which starts it)."""
@@ -95,7 +95,7 @@ class SessionRegistry:
             return self.create()
         return s
 
-    def attach(self, session) -> None:
+    def attach(self, session: Session) -> None:
         """Make ``session`` (e.g. the real robot) reachable by its id, for the teacher's views."""
         with self._lock:
             if session.id in self._sessions:

@@ -119,7 +119,8 @@ def classify(row: Row, *, controller_off: bool, no_load_speed_rad_s: float, paus
 
 def flag_names(flags: Flags) -> tuple[str, ...]:
     """The flags as stable names (``wheel_saturated``, ...), for the state's ``flags``."""
-    return tuple(f.name.lower() for f in FLAG_WORDS if f in flags)
+    # Each of FLAG_WORDS is one flag, so it has a name (only a combination may have none).
+    return tuple(f.name.lower() for f in FLAG_WORDS if f in flags)  # type: ignore[union-attr]
 
 
 def _flags(names: tuple[str, ...] | Flags) -> Flags:

@@ -84,11 +84,11 @@ DESCRIPTIONS = {
 
 
 def refusals(*codes: int, invalid: tuple[int, ...] = (), either: tuple[int, ...] = (),
-             **descriptions: str) -> dict[int, Any]:
+             **descriptions: str) -> dict[int | str, dict[str, Any]]:
     """``responses=`` for a route: each code as a ``Problem`` (listed in ``invalid``, an
     ``Invalid``; in ``either``, one or the other), described by ``DESCRIPTIONS`` or by
     ``descriptions`` (``d403="..."``)."""
-    out: dict[int, Any] = {}
+    out: dict[int | str, dict[str, Any]] = {}
     for code in (*codes, *invalid, *either):
         schema = (INVALID if code in invalid or code == 422 else
                   {"anyOf": [PROBLEM, INVALID]} if code in either else PROBLEM)
@@ -99,7 +99,7 @@ def refusals(*codes: int, invalid: tuple[int, ...] = (), either: tuple[int, ...]
 
 TEACHER = refusals(401, 403, d403="Not the teacher's token, or the sign-in expired.")
 """The refusals of a teacher-only route (with ``TEACHER_ONLY`` as its ``openapi_extra``)."""
-TEACHER_ONLY = {"security": [{TEACHER_SCHEME: []}]}
+TEACHER_ONLY: dict[str, Any] = {"security": [{TEACHER_SCHEME: []}]}
 CONFLICT = refusals(invalid=(409,), d409=(
     "Each field is valid, but together (or with the parameters in force) they break a rule "
     "between fields, named in `msg`: `physics.rate_hz` a whole multiple of "

@@ -17,6 +17,7 @@ import websockets
 from fastapi import WebSocket
 from starlette.websockets import WebSocketDisconnect
 from viser.infra import Message
+from websockets.typing import Subprotocol
 
 from app.web.security import refuse_socket_after_connect
 
@@ -50,7 +51,7 @@ async def relay_to_viser(websocket: WebSocket, viser_port: int, path: str,
     ``websocket.accept`` as extra headers, e.g. a renewed cookie).
     """
     offered = websocket.headers.get("sec-websocket-protocol", "")
-    protocols = [p.strip() for p in offered.split(",") if p.strip()]
+    protocols = [Subprotocol(p.strip()) for p in offered.split(",") if p.strip()]
     try:
         upstream = await websockets.connect(
             f"ws://127.0.0.1:{viser_port}{path}", subprotocols=protocols or None,

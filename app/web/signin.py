@@ -59,7 +59,7 @@ class TeacherSessions:
             return nonce not in self._revoked
 
     def revoke(self, cookie: str | None) -> None:
-        if not self.valid(cookie):
+        if cookie is None or not self.valid(cookie):
             return
         expiry, nonce, _ = cookie.split(".")
         now = self._clock()

@@ -86,4 +86,4 @@ class Eeprom:
         values = floats[:n]
         if not all(lo <= v <= hi for v, (lo, hi) in zip(values, bounds, strict=True)):
             return "range"
-        return Image(tuple(values), tuple(floats[n:n + 3]), tuple(floats[n + 3:]))  # type: ignore[arg-type]
+        return Image(tuple(values), tuple(floats[n:n + 3]), tuple(floats[n + 3:]))

@@ -33,10 +33,10 @@ FOLLOW_STEP_DEG = 0.5  # move the camera only when the lean changed by this much
 def set_view(camera, name: str, portrait: bool = False) -> None:
     position, look_at = VIEWS[name]
     if portrait:
-        position = tuple(a + PORTRAIT_DISTANCE * (p - a) for p, a in zip(position, look_at,
-                                                                           strict=True))
+        px, py, pz = (a + PORTRAIT_DISTANCE * (p - a) for p, a in zip(position, look_at,
+                                                                      strict=True))
         look_at = (look_at[0], look_at[1], look_at[2] - PORTRAIT_DROP_M)
-        position = (position[0], position[1], position[2] - PORTRAIT_DROP_M)
+        position = (px, py, pz - PORTRAIT_DROP_M)
     camera.position = position
     camera.look_at = look_at
     camera.fov = FOV_RAD

@@ -88,7 +88,8 @@ def add_robot_folder(client: viser.ClientHandle, session: Any,
 
         def on_port(event: viser.GuiEvent) -> None:
             if port.value != OTHER_PORT:
-                url.value = port.value
+                # mypy reads viser's value property as read-only; it has a setter
+                url.value = port.value  # type: ignore[misc]
 
         def do_rescan() -> str:
             port.options = (*[p["device"] for p in list_ports()], OTHER_PORT)
