@@ -79,6 +79,7 @@ class Lab3D:
         self.period_s = 1.0 / rate_hz
         self.max_rate_hz = rate_hz
         self._tick_times: collections.deque[float] = collections.deque(maxlen=300)
+        self.passes = 0  # passes over every view so far (a change's own pose is not one)
         # The real-time loop's statistics, shown in the teacher's panel.
         self.loop_stats = loop_stats
         self.lessons = lessons  # the lab's lesson book, for each panel's Lessons tab
@@ -234,6 +235,7 @@ class Lab3D:
             pacer.arrived()
             self._tick(tick)
             self._tick_times.append(clock())
+            self.passes += 1
             tick += 1
 
     def _kick(self) -> None:

@@ -7,6 +7,7 @@ import time
 
 import pytest
 import viser
+from conftest import wait_for
 from viser_client import Probe
 
 from app.runtime.loop import RealTimeLoop
@@ -117,31 +118,36 @@ class SlowRig:
 
 @pytest.fixture
 def slow_rig():
-    rig = SlowRig(rate_hz=0.5)
+    rig = SlowRig(rate_hz=0.01)  # a pass every 100 s: none comes while a test runs
     yield rig
     rig.stop()
 
 
-def _poses_after(probe: Probe, t: float) -> list[float]:
-    return [at for at, m in probe.timed()
-            if at > t and m["type"] == "SetOrientationMessage" and m["name"] == "/bike"]
+def _poses(probe: Probe) -> int:
+    """How many poses of the bike the client has been sent."""
+    return sum(m["type"] == "SetOrientationMessage" and m["name"] == "/bike"
+               for m in probe.snapshot())
+
+
+def _connected(rig: SlowRig, probe: Probe) -> None:
+    """The client's view built and the pose its scene was built with arrived."""
+    wait_for(lambda: rig.lab.views, 20, "the client's view")
+    probe.wait_for(lambda _: probe.lean_deg() is not None, timeout=20.0)
 
 
 def test_a_change_to_the_bike_is_posed_at_once_between_slow_passes(slow_rig: SlowRig):
     probe = Probe(slow_rig.server.get_port())
     try:
-        probe.wait_for(lambda _: probe.lean_deg() is not None)
-        time.sleep(2.2)
+        _connected(slow_rig, probe)
+        passes = slow_rig.lab.passes
         for kp in (2.8, 3.1, 2.9):
-            sent = time.monotonic()
+            seen = _poses(probe)
             slow_rig.session.update_params({"controller": {"kp_nm_rad": kp}})
-            probe.wait_for(lambda _, sent=sent: _poses_after(probe, sent), timeout=3.0)
-            # A pass comes every 2 s: without the wake-up these would wait a second on
-            # average, and all three under 0.4 s about once in a hundred runs.
-            assert _poses_after(probe, sent)[0] - sent < 0.4
-            time.sleep(0.4)
-        stats = slow_rig.lab.display_stats()
-        assert 0.0 < stats["change_to_pose_ms_p95"] < 400.0
+            probe.wait_for(lambda _, seen=seen: _poses(probe) > seen, timeout=20.0)
+        # Each change was posed before the next pass: by the wake-up, not by a pass.
+        assert slow_rig.lab.passes == passes
+        assert len(slow_rig.lab._kick_ms) >= 3
+        assert slow_rig.lab.display_stats()["change_to_pose_ms_p95"] > 0.0
     finally:
         probe.close()
 
@@ -150,15 +156,15 @@ def test_each_pass_sends_each_view_one_frame():
     slow_rig = SlowRig(rate_hz=10.0)
     probe = Probe(slow_rig.server.get_port())
     try:
-        probe.wait_for(lambda _: probe.lean_deg() is not None)
-        time.sleep(1.5)  # the panel built and the first plots sent
-        frames0, passes0 = probe.frames, len(slow_rig.lab._tick_times)
-        time.sleep(3.0)
+        _connected(slow_rig, probe)
+        start = slow_rig.lab.passes
+        wait_for(lambda: slow_rig.lab.passes >= start + 2, 30, "the first plots sent")
+        frames0, passes0 = probe.frames, slow_rig.lab.passes
+        wait_for(lambda: slow_rig.lab.passes >= passes0 + 20, 40, "20 display passes")
         frames = probe.frames - frames0
-        passes = len(slow_rig.lab._tick_times) - passes0
+        passes = slow_rig.lab.passes - passes0
         # The scene and the panel's turn share one frame: at most one frame a pass (and a
         # few for the bike's own changes between passes).
-        assert passes >= 20
         assert frames <= passes + 5, (frames, passes)
     finally:
         probe.close()
@@ -231,13 +237,16 @@ def test_a_slider_move_is_timed_to_the_pose_that_follows_it(slow_rig: SlowRig):
         # is posed in) is the lab's once the whole panel is.
         probe.wait_for(lambda _: slow_rig.lab.views)
         assert slow_rig.lab.scene_stats()["control_to_pose_ms_p95"] == 0.0
-        for value in (2.7, 3.2):
+        passes = slow_rig.lab.passes
+        timed = slow_rig.lab._gui_to_pose_ms
+        for n, value in enumerate((2.7, 3.2), start=1):
             probe.send(_messages.GuiUpdateMessage(kp["uuid"], {"value": value}))
             probe.wait_for(lambda _, v=value: slow_rig.session.params.controller.kp_nm_rad == v)
-            time.sleep(0.3)
-        # Timed from the change's arrival to the pose after it: well under the 2 s between
-        # passes (the change wakes the display).
-        assert 0.0 < slow_rig.lab.scene_stats()["control_to_pose_ms_p95"] < 400.0
+            wait_for(lambda n=n: len(timed) >= n, 20, "the change's pose to be timed")
+        # Timed from the change's arrival to the pose after it, and that pose came before
+        # the next pass (the change wakes the display).
+        assert slow_rig.lab.passes == passes
+        assert len(timed) == 2 and slow_rig.lab.scene_stats()["control_to_pose_ms_p95"] > 0.0
     finally:
         probe.close()
 
@@ -250,15 +259,15 @@ def test_a_slider_move_is_posed_by_its_own_callback_without_the_display_thread(
     probe = Probe(slow_rig.server.get_port())
     try:
         kp = _kp_slider(probe)
-        time.sleep(2.2)
+        _connected(slow_rig, probe)
+        passes = slow_rig.lab.passes
         for value in (2.7, 3.2):
-            sent = time.monotonic()
+            seen = _poses(probe)
             probe.send(_messages.GuiUpdateMessage(kp["uuid"], {"value": value}))
-            probe.wait_for(lambda _, sent=sent: _poses_after(probe, sent), timeout=3.0)
-            # Passes come every 2 s and the wake-up is gone: only the callback, posing
-            # the change it applied, answers this soon.
-            assert _poses_after(probe, sent)[0] - sent < 0.4
-            time.sleep(0.3)
-        assert 0.0 < slow_rig.lab.scene_stats()["control_to_pose_ms_p95"] < 400.0
+            probe.wait_for(lambda _, seen=seen: _poses(probe) > seen, timeout=20.0)
+        # No pass came and the wake-up is gone: only the callback, posing the change it
+        # applied, sent these poses.
+        assert slow_rig.lab.passes == passes
+        assert slow_rig.lab.scene_stats()["control_to_pose_ms_p95"] > 0.0
     finally:
         probe.close()
