@@ -3,6 +3,7 @@ type into its controls as a learner would, and to read its plots."""
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -33,6 +34,23 @@ def new_page(browser, size: str = "laptop", context=None):
     page = ctx.new_page()
     page.set_default_timeout(LOAD_TIMEOUT_MS)
     return page
+
+
+@contextlib.contextmanager
+def chromium_page(width: int, height: int, timeout_ms: float) -> Iterator:
+    """A page of ``width``×``height`` in a headless Chromium of its own, waiting up to
+    ``timeout_ms`` for anything by default; the browser is closed when the block ends."""
+    from playwright.sync_api import sync_playwright
+
+    ARTIFACTS.mkdir(exist_ok=True)
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": width, "height": height})
+            page.set_default_timeout(timeout_ms)
+            yield page
+        finally:
+            browser.close()
 
 
 def open_lab(page, url: str, marker: str = "Lean gain Kp") -> None:
