@@ -97,9 +97,17 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         raise UsageError(f"bikelab sweep: {exc}") from None
     wall = time.perf_counter() - t0
     if args.csv:
-        write_csv(result, args.csv)
+        try:
+            with open(args.csv, "w", newline="") as handle:
+                write_csv(result, handle)
+        except OSError as exc:
+            raise UsageError(f"bikelab sweep: cannot write {args.csv}: {exc.strerror}") from None
     if args.png:
-        render_png(result, args.metric, args.png)
+        try:
+            with open(args.png, "wb") as handle:
+                render_png(result, args.metric, handle)
+        except OSError as exc:
+            raise UsageError(f"bikelab sweep: cannot write {args.png}: {exc.strerror}") from None
     z = result.metrics[args.metric]
     finite = z[np.isfinite(z)]
     cells = z.size

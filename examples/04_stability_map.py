@@ -56,7 +56,8 @@ def main() -> None:
     print(f"largest push the default bike survives (from upright, at the axle): {j:.3f} N·s")
 
     if len(sys.argv) > 1:
-        render_png(result, "survived", sys.argv[1])
+        with open(sys.argv[1], "wb") as handle:
+            render_png(result, "survived", handle)
         print(f"\nmap written to {sys.argv[1]}")
     else:
         print("\ngive a file name to write the map as a PNG")

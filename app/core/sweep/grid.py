@@ -12,7 +12,7 @@ import functools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, TypeVar
+from typing import IO, Any, TypeVar
 
 import numpy as np
 from pydantic import BaseModel
@@ -187,25 +187,25 @@ def sweep(base: LabParams, x: Axis, y: Axis | None = None, *, duration_s: float 
                        pushes[0][0] if pushes else push_time_s)
 
 
-def write_csv(result: SweepResult, path: str) -> None:
-    """One row per cell: the swept values, then every metric (empty where NaN)."""
+def write_csv(result: SweepResult, out: IO[str]) -> None:
+    """One row per cell to the text stream ``out`` (the caller opens and closes it, with
+    ``newline=""``): the swept values, then every metric (empty where NaN)."""
     import csv
 
     names = list(result.metrics)
-    with open(path, "w", newline="") as handle:
-        w = csv.writer(handle)
-        w.writerow([result.x.name] + ([result.y.name] if result.y else []) + names)
-        xs = result.x.values
-        for iy in range(result.y.n if result.y else 1):
-            for ix in range(result.x.n):
-                key = (iy, ix) if result.y else (ix,)
-                row: list[str] = [f"{xs[ix]:.6g}"]
-                if result.y:
-                    row.append(f"{result.y.values[iy]:.6g}")
-                for m in names:
-                    v = float(result.metrics[m][key])
-                    row.append("" if math.isnan(v) else f"{v:.6g}")
-                w.writerow(row)
+    w = csv.writer(out)
+    w.writerow([result.x.name] + ([result.y.name] if result.y else []) + names)
+    xs = result.x.values
+    for iy in range(result.y.n if result.y else 1):
+        for ix in range(result.x.n):
+            key = (iy, ix) if result.y else (ix,)
+            row: list[str] = [f"{xs[ix]:.6g}"]
+            if result.y:
+                row.append(f"{result.y.values[iy]:.6g}")
+            for m in names:
+                v = float(result.metrics[m][key])
+                row.append("" if math.isnan(v) else f"{v:.6g}")
+            w.writerow(row)
 
 
 def flat_value(p: LabParams, name: str) -> float:

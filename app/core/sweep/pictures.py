@@ -9,7 +9,6 @@ app/core/analysis.py. matplotlib is imported on first use.
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 from typing import IO, TYPE_CHECKING
 
@@ -36,17 +35,18 @@ def axis_label(axis: Axis) -> str:
     return f"{axis.name} ({axis.unit})" if axis.unit else axis.name
 
 
-def render_png(result: SweepResult, metric: str, path_or_file: str | os.PathLike[str] | IO[bytes],
+def render_png(result: SweepResult, metric: str, out: IO[bytes],
                marker: tuple[float, float] | None = None,
                size_in: tuple[float, float] = (7.0, 5.2), dpi: int = 100) -> None:
-    """A labelled heat map of ``metric`` (or a curve for a 1-D sweep): axes with units, a
+    """A labelled heat map of ``metric`` (or a curve for a 1-D sweep) as PNG to the binary
+    stream ``out`` (the caller opens and closes it): axes with units, a
     colour bar, the parameter set's own values marked (or ``marker``), and the m·g·l line
     (and the controller's own lowest Kp, when it differs) where an axis is the lean gain."""
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=size_in, dpi=dpi, layout="constrained")
     _draw_map(fig, result, metric, marker)
-    fig.savefig(path_or_file, format="png")
+    fig.savefig(out, format="png")
 
 
 @dataclass(frozen=True)
