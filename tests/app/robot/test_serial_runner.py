@@ -167,24 +167,34 @@ def fakebot_process():
         proc.wait(10)
 
 
+def _raw_sent_and_taken(robot) -> tuple[int, int]:
+    """The robot's loop counter in its newest RAW frame (one frame a loop), and how many
+    RAW frames the server has taken."""
+    with robot.lock:
+        return robot._raw.cycle, robot.passthrough_stats()["raw_frames"]
+
+
 def test_passthrough_balances_the_robot_over_a_pty(robot_server, fakebot_process):
     srv = robot_server
     st = connect(srv, fakebot_process, mode="pass")
     assert st["mode"] == "pass"
     robot = srv.lab.robot
     assert robot.client.heartbeat()["mode"] == "pass"
+    wait_for(lambda: robot._raw is not None, 10, "the first RAW frame")
+    cycle0, taken0 = _raw_sent_and_taken(robot)
     leans = []
     t0 = time.monotonic()
     while time.monotonic() < t0 + 6.0:
         leans.append(robot.session.state().lean_est_deg)
         time.sleep(0.05)
-    elapsed = time.monotonic() - t0
+    cycle1, taken1 = _raw_sent_and_taken(robot)
     p = status(srv)["passthrough"]
     counters = robot.client.counters()  # the robot's own: watchdog trips, tilt cutoffs
     assert counters["wdt"] == 0 and p["watchdog_trips"] == 0, (counters, p)
     assert counters["cut"] == 0  # never tilted past the cutoff: it stayed up
     assert max(abs(x) for x in leans[40:]) < 3.0  # upright after the first 2 s
-    assert p["raw_frames"] >= 0.95 * 200 * elapsed  # RAW at 200 Hz reached the server
+    sent = (cycle1 - cycle0) & 0xFFFF  # the robot's loops meanwhile: one RAW frame each
+    assert sent > 0 and taken1 - taken0 >= 0.95 * sent, (sent, taken1 - taken0)  # reached us
     assert p["commands"] >= p["raw_frames"] - 2  # and (nearly) every one was answered
     assert p["cycle_ms_median"] < 5.0
     # The estimator and controller are the server's: any of the lab's runs here.
