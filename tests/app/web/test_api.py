@@ -11,6 +11,7 @@ import time
 import httpx
 import pytest
 import websockets
+from conftest import wait_for
 
 from app.core.params import LabParams
 
@@ -120,13 +121,16 @@ def test_push_moves_the_bike_in_its_sign_and_it_recovers(api):
     time.sleep(0.5)
     r = api.post("/api/push", json={"impulse_ns": 0.05})
     assert r.status_code == 200
-    peak = 0.0
-    t_end = time.monotonic() + 0.4
-    while time.monotonic() < t_end:
-        peak = max(peak, api.get("/api/state").json()["lean_deg"])
-        time.sleep(0.01)
-    assert peak > 1.0  # positive impulse tips it to positive lean
-    time.sleep(2.5)
+    t_push = r.json()["state"]["t_s"]
+    wait_for(lambda: api.get("/api/state").json()["t_s"] > t_push + 0.5, 10,
+             "0.5 simulated seconds after the push")
+    rows = list(csv.DictReader(io.StringIO(
+        api.get("/api/telemetry.csv", params={"seconds": 1.0}).text)))
+    peak = max(float(row["lean_deg"]) for row in rows
+               if t_push <= float(row["t_s"]) <= t_push + 0.4)
+    assert peak > 1.0  # positive impulse tips it to positive lean, within 0.4 simulated s
+    wait_for(lambda: api.get("/api/state").json()["t_s"] > t_push + 2.9, 30,
+             "3 simulated seconds after the push")
     s = api.get("/api/state").json()
     assert not s["fallen"] and abs(s["lean_deg"]) < 1.5
 
@@ -158,8 +162,8 @@ def test_pause_stops_time_step_advances_exactly_and_resume_restarts(api):
     assert r.json()["state"]["t_s"] == pytest.approx(t0 + 4 * 0.005)
     assert r.json()["state"]["paused"] is True
     api.post("/api/resume")
-    time.sleep(0.3)
-    assert api.get("/api/state").json()["t_s"] > t0 + 0.1
+    assert wait_for(lambda: api.get("/api/state").json()["t_s"] > t0 + 0.1, 10,
+                    "simulated time to run again")
 
 
 def test_slow_motion_runs_simulated_time_slower(api):
@@ -186,20 +190,18 @@ def test_telemetry_csv_has_the_recent_history(api):
 
 
 def test_telemetry_websocket_streams_at_30_hz_or_more(live_server):
-    async def count() -> tuple[int, dict]:
+    async def take(n: int) -> list[dict]:
         url = live_server.url.replace("http", "ws") + "/api/telemetry?hz=40"
         async with websockets.connect(url) as ws:
-            t0 = time.monotonic()
-            n = 0
-            last = {}
-            while time.monotonic() - t0 < 1.0:
-                last = json.loads(await ws.recv())
-                n += 1
-            return n, last
+            return [json.loads(await asyncio.wait_for(ws.recv(), 10)) for _ in range(n)]
 
-    n, last = asyncio.run(count())
-    assert n >= 30
-    assert "lean_deg" in last
+    states = asyncio.run(take(41))
+    assert all("lean_deg" in st for st in states)
+    times = [st["t_s"] for st in states]
+    # In order, at 30 or more a second of simulated time (the stream and the bike both
+    # keep the wall clock's time; a loaded machine slows them alike).
+    assert times == sorted(times), times
+    assert (len(times) - 1) / (times[-1] - times[0]) >= 30.0, times
 
 
 def test_preset_round_trip(api):
