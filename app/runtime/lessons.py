@@ -94,6 +94,30 @@ def robot_readback(params: LabParams, robot: Any = None) -> RunResult:
 
 
 # ---- progress -------------------------------------------------------------------------------
+class LessonBike:
+    """The caller's bike as the lesson engine uses it: its parameters read through the
+    caller's view, a lesson's set-up and resets sent where the access rules say
+    (``view.lesson_target``: the bike itself when it is the caller's own, else the view,
+    whose rights then refuse). The HTTP routes and the Lessons tab both use it."""
+
+    def __init__(self, view: Any) -> None:
+        self.view = view
+        self.id = view.id
+
+    @property
+    def params(self) -> LabParams:
+        return self.view.params
+
+    def _target(self) -> Any:
+        return getattr(self.view, "lesson_target", self.view)
+
+    def update_params(self, patch: dict[str, Any]) -> Any:
+        return self._target().update_params(patch)
+
+    def reset(self, lean_deg: float = 0.0) -> None:
+        self._target().reset(lean_deg)
+
+
 @dataclass
 class StepState:
     inputs: dict[str, Any] = field(default_factory=dict)

@@ -200,6 +200,16 @@ class SessionView:
         """The session itself (for the display code that listens to it)."""
         return self._session
 
+    @property
+    def lesson_target(self) -> Any:
+        """Where a lesson's set-up and resets go. A lesson's set-up is the lesson's, not the
+        student's input: on the caller's own bike, or for the teacher, it is the session
+        itself, so it applies even to parameters the teacher locked; on any other bike (the
+        shared one) it is this view, so the caller's rights decide, and refuse."""
+        if self.caller.is_teacher or self.caller.owns == self._session.id:
+            return self._session
+        return self
+
     def allowed(self, command: Command | str) -> bool:
         """Whether this caller may run ``command`` on this bike now (a ``Command`` or its
         value: the viewer, which cannot import this layer, asks by value)."""

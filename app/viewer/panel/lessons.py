@@ -19,34 +19,9 @@ import viser
 
 from app.core.lessons import StepRefused, fmt, render
 from app.core.params import ParamError
-from app.runtime.lessons import LessonBook
+from app.runtime.lessons import LessonBike, LessonBook
 
 NO_LESSON = "(choose a lesson)"
-
-
-class _Bike:
-    """This browser's bike as the lesson engine uses it (see app/web/routers/lessons.py):
-    the lesson's set-up goes onto the student's own bike even where the teacher locked."""
-
-    def __init__(self, view: Any) -> None:
-        self.view = view
-        self.id = view.id
-        caller = getattr(view, "caller", None)
-        self.operator = bool(getattr(view, "teacher", False))
-        self.owns = self.operator or (caller is not None and getattr(caller, "owns", None) == view.id)
-
-    @property
-    def params(self):
-        return self.view.params
-
-    def _target(self):
-        return getattr(self.view, "target", self.view) if self.owns else self.view
-
-    def update_params(self, patch: dict[str, Any]):
-        return self._target().update_params(patch)
-
-    def reset(self, lean_deg: float = 0.0) -> None:
-        self._target().reset(lean_deg)
 
 
 class LessonsTab:
@@ -56,7 +31,7 @@ class LessonsTab:
         self.client = client
         self.gui = client.gui
         self.session = session
-        self.bike = _Bike(session)
+        self.bike = LessonBike(session)
         self.book = book
         self.name: str | None = None
         self.index = 0

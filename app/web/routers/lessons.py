@@ -33,7 +33,7 @@ from pydantic import Field
 
 from app.core.lessons import Lesson, StepRefused, render
 from app.core.params import ParamError, flatten
-from app.runtime.lessons import LessonBook
+from app.runtime.lessons import LessonBike, LessonBook
 from app.web.access import Refused
 from app.web.deps import BikeDep, LabDep, LessonsDep, TeacherDep
 from app.web.errors import field_error, invalid, param_error, problem
@@ -58,37 +58,6 @@ class EnterIn(Strict):
 class AssignIn(Strict):
     name: str | None = Field(None, max_length=64, description="The lesson, or null to clear.")
     lock: bool = Field(False, description="Lock the lesson's set-up parameters for students.")
-
-
-class LessonBike:
-    """The caller's bike as the lesson engine uses it.
-
-    A lesson's set-up is the lesson's, not the student's input: on the student's own bike
-    it is applied even to parameters the teacher locked. On a bike that is not the
-    caller's (the shared one) it goes through the caller's rights, and is refused.
-    """
-
-    def __init__(self, view) -> None:
-        self.view = view
-        self.id = view.id
-        caller = getattr(view, "caller", None)
-        self.operator = bool(getattr(view, "teacher", False))
-        self.owns = self.operator or (caller is not None and caller.owns == view.id)
-
-    @property
-    def params(self):
-        return self.view.params
-
-    def update_params(self, patch: dict[str, Any]):
-        if self.owns:
-            return self.view.target.update_params(patch)
-        return self.view.update_params(patch)
-
-    def reset(self, lean_deg: float = 0.0) -> None:
-        if self.owns:
-            self.view.target.reset(lean_deg)
-        else:
-            self.view.reset(lean_deg)
 
 
 def _lesson(book: LessonBook, name: str) -> Lesson:
