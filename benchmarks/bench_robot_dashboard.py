@@ -60,7 +60,7 @@ def main() -> int:
                 "robot_loops": cycles, "raw_frames": p["raw_frames"], "commands": p["commands"],
                 "server_turnaround_median_ms": p["cycle_ms_median"],
                 "server_turnaround_p99_ms": p["cycle_ms_p99"],
-                "watchdog_trips": bot.robot.counters.wdt, "fallen": bot.robot.plant.world.fallen,
+                "watchdog_trips": bot.robot.counters.wdt, "fallen": bot.robot.plant.fallen,
                 "fakebot_overruns": bot.overruns}
             h.post("/api/robot/disconnect")
     finally:

@@ -645,7 +645,7 @@ class Robot:
 
     def _restand(self, now: float) -> None:
         """A fallen bike is stood back up after a while, as a learner's hand would."""
-        if not self.plant.world.fallen:
+        if not self.plant.fallen:
             self.fallen_since = None
         elif self.fallen_since is None:
             self.fallen_since = now
