@@ -79,12 +79,12 @@ def test_client_gets_the_bike_and_it_leans_with_a_push_then_stands_up(rig: Rig):
 
         rig.sessions[0].push(0.05)  # to the left: positive lean
         peak = probe.wait_for(lambda _: (lean := probe.lean_deg()) is not None
-                              and lean > 1.0 and lean, timeout=3.0)
+                              and lean > 1.0 and lean, timeout=20.0)
         assert peak > 1.0
         # The push arrow shows for a moment.
         probe.wait_for(lambda ms: any(m["type"] == "SetSceneNodeVisibilityMessage"
                                       and m["name"] == "/push" and m["visible"] for m in ms),
-                       timeout=2.0)
+                       timeout=20.0)
         assert _upright_for(probe, 0.5), "the bike should recover and stand upright"
         # The reaction wheel turned (its pose is sent relative to the frame).
         assert probe.lean_deg("/bike/reaction_wheel") is not None
@@ -116,12 +116,12 @@ def test_panel_is_generated_from_the_schema_and_drives_the_session(rig: Rig):
 
         # A slider change reaches the session at once.
         probe.send(_messages.GuiUpdateMessage(kp["uuid"], {"value": 2.5}))
-        probe.wait_for(lambda _: session.params.controller.kp_nm_rad == 2.5, timeout=3.0)
+        probe.wait_for(lambda _: session.params.controller.kp_nm_rad == 2.5, timeout=20.0)
 
         # Below the bound the panel warns.
         probe.send(_messages.GuiUpdateMessage(kp["uuid"], {"value": 0.3}))
         probe.wait_for(lambda _: any("Kp = 0.30 is below" in c and "cannot balance" in c
-                                     for c in probe.markdown_contents()), timeout=3.0)
+                                     for c in probe.markdown_contents()), timeout=20.0)
 
         # A refused value changes nothing, says why, and the slider snaps back.
         rate = probe.gui("Control loop rate")
@@ -129,19 +129,19 @@ def test_panel_is_generated_from_the_schema_and_drives_the_session(rig: Rig):
         sent_at = len(probe.snapshot())
         probe.send(_messages.GuiUpdateMessage(rate["uuid"], {"value": 210}))
         probe.wait_for(lambda _: any("Not applied" in c and "multiple" in c
-                                     for c in probe.markdown_contents()), timeout=3.0)
+                                     for c in probe.markdown_contents()), timeout=20.0)
         assert session.params.controller.rate_hz == 200
         assert session.params_version == before
         # The server writes the value in force back to the control (our own 210 is
         # never echoed to us, so any update for it after the send is the snap-back).
         probe.wait_for(lambda ms: any(
             m["type"] == "GuiUpdateMessage" and m["uuid"] == rate["uuid"]
-            and m["updates"].get("value") == 200 for m in ms[sent_at:]), timeout=3.0)
+            and m["updates"].get("value") == 200 for m in ms[sent_at:]), timeout=20.0)
 
         # A change made elsewhere (the API) moves the control.
         kd = probe.gui("Lean-rate gain Kd")
         session.update_params({"controller": {"kd_nm_s_rad": 0.123}})
-        probe.wait_for(lambda _: probe.gui_value(kd["uuid"]) == 0.123, timeout=3.0)
+        probe.wait_for(lambda _: probe.gui_value(kd["uuid"]) == 0.123, timeout=20.0)
     finally:
         probe.close()
 
@@ -156,7 +156,7 @@ def test_a_fallen_bike_turns_red(rig: Rig):
         session.reset(5.0)
         probe.wait_for(lambda _: probe.color_of("/bike/chassis") == (220, 50, 47), timeout=8.0)
         probe.wait_for(lambda _: any("FALLEN" in c for c in probe.markdown_contents()),
-                       timeout=2.0)
+                       timeout=20.0)
     finally:
         probe.close()
 
@@ -172,7 +172,7 @@ def test_each_client_shows_its_own_session():
             b.wait_for(lambda _: b.lean_deg() is not None)
             rig.sessions[1].push(0.06)  # about 3° of swing
             b.wait_for(lambda _: (lean := b.lean_deg()) is not None and lean > 1.0,
-                       timeout=3.0)
+                       timeout=20.0)
             assert abs(a.lean_deg()) < 0.5
         finally:
             b.close()

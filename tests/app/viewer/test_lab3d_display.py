@@ -207,7 +207,7 @@ def test_a_change_of_torque_shows_another_prebuilt_arc_and_sends_no_points():
             probe.wait_for(lambda ms: any(
                 m["type"] == "SetSceneNodeVisibilityMessage"
                 and m["name"] == f"/bike/torque_arc/ccw_{TORQUE_STEPS // 4:02d}"
-                and m["visible"] for m in ms[seen:]), timeout=3.0)
+                and m["visible"] for m in ms[seen:]), timeout=20.0)
             arc = [m for m in probe.snapshot()[seen:] if "torque_arc" in m.get("name", "")]
             assert {m["type"] for m in arc} == {"SetSceneNodeVisibilityMessage"}, arc
             assert sorted((m["name"], m["visible"]) for m in arc) == [

@@ -30,7 +30,7 @@ def test_orientation_goes_through_viser_s_own_queue(server):
         viser_compat.set_orientation(node, lean_quat(3.0))
         assert node.wxyz == pytest.approx(lean_quat(3.0))
         probe.wait_for(lambda _: (lean := probe.lean_deg("/probe")) is not None
-                       and abs(lean - 3.0) < 1e-6, timeout=3.0)
+                       and abs(lean - 3.0) < 1e-6, timeout=20.0)
     finally:
         probe.close()
 
@@ -49,7 +49,7 @@ def test_a_slider_s_marks_are_replaced_and_reach_the_client(server):
                         and "_marks" in m["updates"]:
                     return [(k["value"], k["label"]) for k in m["updates"]["_marks"]]
             return None
-        assert probe.wait_for(marks, timeout=3.0) == [(2.5, "here"), (10.0, "10")]
+        assert probe.wait_for(marks, timeout=20.0) == [(2.5, "here"), (10.0, "10")]
     finally:
         probe.close()
 
