@@ -84,7 +84,10 @@ def test_filter_time_constants():
     assert pytest.approx(0.49) == 0.98 * 0.01 / 0.02
 
 
-def lqr_design(plant=PlantParams.of(BIKE, MOTOR)):
+PLANT = PlantParams.of(BIKE, MOTOR)
+
+
+def lqr_design(plant=PLANT):
     c = LabParams().controller
     a, b = linear_model(plant)
     q, r = bryson([math.radians(c.lqr_max_lean_deg), c.lqr_max_rate_rad_s,
