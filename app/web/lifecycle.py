@@ -58,7 +58,7 @@ class Lab:
         st = self.settings
         # The bikes step in the worker process (a GIL of their own), or in this one. The
         # registry builds each bike's runner there or here, then the Session over it.
-        self.worker = Worker() if st.bikes_in_own_process else None
+        self.worker = Worker() if st.use_worker else None
         runners = self.worker.runner if self.worker is not None else InProcessRunner
         # The registry counts the shared bike too; max_sessions counts students' bikes.
         self.registry = SessionRegistry(params, mode=st.mode, cap=st.max_sessions + 1,

@@ -146,7 +146,9 @@ class Settings(BaseSettings):
         return frozenset(n.strip().lower() for n in self.allowed_hosts.split(",") if n.strip())
 
     @property
-    def bikes_in_own_process(self) -> bool:
+    def use_worker(self) -> bool:
+        """Whether the bikes step in the worker process (`sim_process`, the setting's older name,
+        kept so deployments that set BIKELAB_SIM_PROCESS keep working)."""
         if self.sim_process is not None:
             return self.sim_process
         return self.mode == "per_student" and SIM_PROCESS_PER_STUDENT
