@@ -1,8 +1,9 @@
 """Stability maps and pole pictures, computed in processes of their own, one at a time.
 
 Every panel of the server sends its requests here. Two lanes, each one worker process
-started on first use, scheduled on spare CPU only (Linux's SCHED_IDLE, else nice 19), so
-the real-time loop and the server always go first:
+started on first use, at a low priority (nice 10), so the real-time loop and the server
+go first and a map still finishes on a machine that something else keeps busy (at
+SCHED_IDLE or nice 19 a map waited minutes behind two busy cores):
 
 - ``map``: a gain map (``app.core.sweep.sweep`` then ``map_picture``), a few seconds;
 - ``poles``: the pole and root-locus picture for the gains in force, a fraction of one.
@@ -16,6 +17,7 @@ result come back through the callbacks, on the lane's reader thread.
 from __future__ import annotations
 
 import atexit
+import contextlib
 import itertools
 import multiprocessing as mp
 import os
@@ -91,16 +93,14 @@ class _Progress:
             self.outbox.put(("progress", self.job, float(frac)))
 
 
+MAP_NICE = 10  # how much lower the map workers run than the server (0), on Linux
+
+
 def _serve(inbox, outbox) -> None:
     """The worker process: compute each request, report progress and the result."""
-    # Only spare CPU: the real-time loop and the server always go first.
-    try:
-        os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
-    except (AttributeError, OSError):
-        try:
-            os.nice(19)
-        except OSError:
-            pass
+    # A low priority: the real-time loop and the server go first.
+    with contextlib.suppress(AttributeError, OSError):
+        os.nice(MAP_NICE)
     import matplotlib.backends.backend_agg  # noqa: F401
 
     import app.core.sweep  # noqa: F401 - the imports take seconds: pay them before a request

@@ -116,12 +116,12 @@ def test_lab_in_chromium_drives_the_session(live_server):
         page.screenshot(path=ARTIFACTS / "e2e_push.png")
 
         def leaned_left() -> float | None:
-            tel = _telemetry(url, 3.0)
+            tel = _telemetry(url, 20.0)  # a loaded machine: the click can take seconds
             after = tel["lean_deg"][tel["t_s"] > t_click]
             return after.max() if after.size and after.max() > 0.3 else None
 
-        peak = wait_for(leaned_left, 10, "the push to show in the telemetry", every_s=0.1)
-        tel = _telemetry(url, 3.0)
+        peak = wait_for(leaned_left, 30, "the push to show in the telemetry", every_s=0.1)
+        tel = _telemetry(url, 20.0)
         after = tel["lean_deg"][tel["t_s"] > t_click]
         assert peak > -after.min(), "a push to the left leans the bike to the left first"
         state = httpx.get(f"{url}/api/state").json()

@@ -57,7 +57,7 @@ def test_stability_map_drawn_and_a_cell_sets_the_gains(live_server):
         # The map is computed in the background and drawn within a few seconds.
         wait_for(lambda: page.get_by_text("bikes, 4 s each").count() > 0, 120,
                  "the map's status line", every_s=0.25)
-        image = wait_for(lambda: _biggest_image(page, 0), 10, "the map image")
+        image = wait_for(lambda: _biggest_image(page, 0), 30, "the map image")
         image.scroll_into_view_if_needed()
         pixels = _image_pixels(image)
         red = (pixels[:, :, 0] > 150) & (pixels[:, :, 1] < 80)
@@ -90,7 +90,7 @@ def test_stability_map_drawn_and_a_cell_sets_the_gains(live_server):
         wait_for(lambda: page.get_by_text("Largest |z|").count() > 0, 120, "the pole note",
                  every_s=0.25)
         assert page.get_by_text("Lowest Kp that balances").count() > 0
-        poles = wait_for(lambda: _biggest_image(page, 1), 10, "the pole picture")
+        poles = wait_for(lambda: _biggest_image(page, 1), 30, "the pole picture")
         poles.scroll_into_view_if_needed()
         shot = _image_pixels(poles)
         assert shot.std() > 20, "the pole picture is drawn"

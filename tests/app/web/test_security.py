@@ -586,7 +586,10 @@ def test_students_read_the_robot_only_if_the_teacher_allows(classroom):
 
     a = student(classroom)
     with FakeBot(transport="tcp", boot_s=0.1) as bot, closing(teacher(classroom, TOKEN)) as t:
-        r = t.post("/api/robot/connect", json={"url": bot.url, "mode": "tune"})
+        for _ in range(3):  # a loaded machine can miss the link's 3 s for READY: try again
+            r = t.post("/api/robot/connect", json={"url": bot.url, "mode": "tune"})
+            if r.status_code != 502:
+                break
         assert r.status_code == 200, r.text
         try:
             robot_id = classroom.lab.robot.id
