@@ -44,17 +44,21 @@ else:  # a Kp x Kd map: 1,600 bikes, 3 degrees, a push at 0.2 s
 
 
 def instructions(tree: Path, seconds: float, sets: list[str]) -> int:
+    env = {"PYTHONPATH": str(tree), "PATH": "/usr/bin:/bin",
+           # one BLAS thread: idle worker threads would spin uncounted work
+           "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
     with tempfile.TemporaryDirectory() as tmp:
         script = Path(tmp) / "run.py"
         script.write_text(RUN)
         out = Path(tmp) / "cg.out"
+        # Once without valgrind first: a module whose byte code is stale is compiled (and
+        # its .pyc written) by the first run only, which would count it once.
+        subprocess.run([sys.executable, str(script), "0.01", *sets], cwd=tree, env=env,
+                       capture_output=True, check=True)
         done = subprocess.run(
             ["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", sys.executable,
              str(script), str(seconds), *sets],
-            cwd=tree, env={"PYTHONPATH": str(tree), "PATH": "/usr/bin:/bin",
-                         # one BLAS thread: idle worker threads would spin uncounted work
-                         "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"},
-            capture_output=True, text=True, check=True)
+            cwd=tree, env=env, capture_output=True, text=True, check=True)
     m = re.search(r"Collected : (\d+)", done.stderr)
     if not m:
         raise SystemExit(f"no instruction count from valgrind:\n{done.stderr[-2000:]}")
