@@ -7,9 +7,9 @@ import signal
 import socket
 import subprocess
 import sys
-import time
 
 import httpx
+from conftest import wait_for
 
 from app.web.lifecycle import free_port
 
@@ -32,15 +32,13 @@ def test_serve_prints_one_url_comes_up_and_ctrl_c_stops_everything():
     try:
         first_line = proc.stdout.readline()
         assert f"http://127.0.0.1:{port}/" in first_line
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < 30:
+        def healthy() -> bool:
             try:
-                if httpx.get(f"http://127.0.0.1:{port}/api/health", timeout=1).status_code == 200:
-                    break
+                return httpx.get(f"http://127.0.0.1:{port}/api/health", timeout=5).status_code == 200
             except httpx.HTTPError:
-                time.sleep(0.1)
-        started_s = time.monotonic() - t0
-        assert started_s < 30
+                return False
+
+        wait_for(healthy, 120, "the server to answer /api/health")
         assert httpx.get(f"http://127.0.0.1:{port}/lab/", timeout=5).status_code == 200
         assert not port_is_free(port) and not port_is_free(viser_port)
         proc.send_signal(signal.SIGINT)

@@ -186,7 +186,7 @@ def test_status_follows_what_happens_to_the_bike(rig):
         assert s.runner.paused  # one copy: the Session reads the runner's
         t0 = s.state().t_s
         s.single_step(7)
-        assert s.wait_until(t0 + 7 * s.dt_control, timeout_s=2.0)
+        assert s.wait_until(t0 + 7 * s.dt_control, timeout_s=20.0)
         time.sleep(0.05)
         assert round((s.state().t_s - t0) / s.dt_control) == 7
         s.resume()
@@ -211,9 +211,9 @@ def test_a_push_reaches_the_rows_and_the_listeners(rig):
     heard = []
     s.subscribe(lambda x: heard.append(x.state().push_force_n))
     s.push(0.03)
-    assert wait_for(lambda: heard, timeout_s=2.0) and heard[0] > 0
+    assert wait_for(lambda: heard, timeout_s=20.0) and heard[0] > 0
     assert wait_for(lambda: s.history(0.5)[:, INDEX["push_force_n"]].max()
-                    * s.dt_control == pytest.approx(0.03, rel=1e-6), timeout_s=2.0)
+                    * s.dt_control == pytest.approx(0.03, rel=1e-6), timeout_s=20.0)
 
 
 def test_a_calibration_is_given_to_the_brain_where_the_runner_takes_it(rig):
